@@ -1,0 +1,32 @@
+"""Command line: thin wrappers, one module per command; each parses options and calls one function.
+
+Heavy imports (torch, faiss, embree) happen inside the commands so that ``--help`` is instant.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from placecell.cli.app import app
+from placecell.data.record import DataError
+
+COMMAND_MODULES = ["simulate", "stats", "train", "evaluate", "index", "localize", "serve", "bench", "demo", "dump_config"]
+
+for _name in COMMAND_MODULES:
+    try:
+        importlib.import_module(f"placecell.cli.{_name}")
+    except ModuleNotFoundError as exc:  # a command not written yet
+        if exc.name != f"placecell.cli.{_name}":
+            raise
+
+
+def main() -> None:
+    """Entry point of the ``placecell`` console script: data errors become one clear line, exit 2."""
+    try:
+        app()
+    except DataError as exc:
+        from placecell.report import err_console
+
+        err_console.print(f"[red]error:[/red] {exc}")
+        sys.exit(2)
