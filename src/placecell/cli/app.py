@@ -12,3 +12,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
+
+
+@app.callback()
+def _root() -> None:
+    """LiDAR place recognition as classification over 1 m grid cells."""
