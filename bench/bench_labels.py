@@ -1,6 +1,6 @@
 """Speed of φ lookups, neighbour tables and protocol splits at scale; prints one JSON object and a table.
 
-    .venv/bin/python bench/labels_protocols.py [--classes 1000000] [--records 200000]
+    .venv/bin/python bench/bench_labels.py [--classes 1000000] [--records 200000]
 
 Classes are random distinct cells of a 4-map world dense enough to have neighbours; records are
 random drives (timestamps, scenes, a 10 % test split).
