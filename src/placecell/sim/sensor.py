@@ -1,0 +1,208 @@
+"""A Velodyne HDL-32E on the roof of a nuScenes car: beam pattern, noise, dropouts, intensity.
+
+One sweep is one Embree call (and one more, on the rays that can reach it, for the dynamic mesh):
+all 32 x ``n_azimuth`` rays leave the sensor origin at once (no motion skew within a sweep).
+The physics is deliberately simple but has the effects that make real sweeps hard to match:
+the firing start angle jitters from sweep to sweep, ranges carry Gaussian noise, weak returns
+(dark, far, grazing surfaces) are lost with a probability that grows as the returned power falls,
+mirror-like surfaces (glass, paint) return only near normal incidence, retroreflective signs
+saturate the intensity, and the sky returns nothing. Points come back in the sensor frame of the
+real nuScenes LIDAR_TOP (x right, y forward, z up), without the points on the ego body, as in
+nuScenes.
+
+Example::
+
+    >>> import numpy as np
+    >>> from placecell.sim.meshes import heightfield, ASPHALT
+    >>> from placecell.sim.raycast import Raycaster
+    >>> rc = Raycaster(heightfield(-100.0, -100.0, 50.0, np.zeros((5, 5)), ASPHALT))
+    >>> pts = HDL32E().sweep(rc, sensor_to_map(np.eye(4)), np.random.default_rng(0))
+    >>> pts.shape[1], pts.dtype
+    (5, dtype('float32'))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from placecell.sim.meshes import MATERIALS, Mesh
+from placecell.sim.raycast import NO_MATERIAL, Raycaster
+
+__all__ = [
+    "HDL32E", "LIDAR_TOP_TRANSLATION", "LIDAR_TOP_ROTATION", "EGO_BOX", "sensor_to_map",
+    "pose_matrix", "yaw_to_quat", "quat_to_yaw", "quat_to_matrix",
+]
+
+# calibrated_sensor of LIDAR_TOP in the real nuScenes logs (ego -> sensor): sensor x points to
+# the right of the car, y forward, z up, i.e. about -90 deg of yaw with a small tilt.
+LIDAR_TOP_TRANSLATION = (0.943713, 0.0, 1.84023)
+LIDAR_TOP_ROTATION = (0.7077955119163518, -0.006492242056004365, 0.010646214713995808,
+                      -0.7063073142877817)
+# Ego body (Renault Zoe, ego origin at the rear axle on the ground): x from, x to, y from, y to,
+# z from, z to, metres in the ego frame. Returns inside it are removed.
+EGO_BOX = (-1.0, 3.1, -0.9, 0.9, -1.0, 2.0)
+
+
+def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
+    """(3,3) rotation matrix of a quaternion (w, x, y, z); normalised first."""
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def yaw_to_quat(yaw: float) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) of a rotation by ``yaw`` radians about +z."""
+    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
+
+
+def quat_to_yaw(q: Sequence[float]) -> float:
+    """Heading (radians) of the x axis of a rotation (w, x, y, z), projected on the xy plane."""
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def pose_matrix(translation: Sequence[float], rotation_wxyz: Sequence[float]) -> np.ndarray:
+    """(4,4) homogeneous transform from a nuScenes translation and rotation."""
+    m = np.eye(4)
+    m[:3, :3] = quat_to_matrix(rotation_wxyz)
+    m[:3, 3] = np.asarray(translation, dtype=np.float64)
+    return m
+
+
+_SENSOR_TO_EGO = pose_matrix(LIDAR_TOP_TRANSLATION, LIDAR_TOP_ROTATION)
+
+
+def sensor_to_map(ego_to_map: np.ndarray) -> np.ndarray:
+    """Sensor pose in the map frame: the ego pose composed with the LIDAR_TOP calibration."""
+    return np.asarray(ego_to_map, dtype=np.float64) @ _SENSOR_TO_EGO
+
+
+def _material_table(field: str) -> np.ndarray:
+    """Per-material-id lookup table (256,) of a Material field (0 for unknown ids and misses)."""
+    table = np.zeros(256, dtype=np.float64)
+    for mid, mat in MATERIALS.items():
+        table[mid] = float(getattr(mat, field))
+    table[NO_MATERIAL] = 0.0
+    return table
+
+
+_REFLECTIVITY = _material_table("reflectivity")
+_SPECULAR = _material_table("specular")
+_RETRO = _material_table("retroreflective").astype(bool)
+
+
+@dataclass
+class HDL32E:
+    """The HDL-32E as nuScenes mounted it. Rays are ordered azimuth-major (one firing of all 32
+    lasers, then the next azimuth); ray ``k`` belongs to ring ``k % 32`` (ring 0 = lowest beam).
+
+    ``dropout`` is the share of returns lost at random; ``detect_power`` the returned power
+    (reflectivity x cos(incidence) / (range/50 m)^2) at which a return is detected with
+    probability 1 - 1/e (weaker ones are lost more often).
+    """
+
+    n_azimuth: int = 1080
+    max_range: float = 70.0
+    min_range: float = 1.0
+    range_sigma: float = 0.02
+    dropout: float = 0.01
+    frequency_hz: float = 20.0
+    detect_power: float = 0.004
+    intensity_sigma: float = 0.08
+    ego_box: tuple[float, float, float, float, float, float] = EGO_BOX
+
+    n_rings = 32
+
+    @property
+    def period_s(self) -> float:
+        """Seconds per revolution (time between sweeps)."""
+        return 1.0 / self.frequency_hz
+
+    @property
+    def elevations_deg(self) -> np.ndarray:
+        """(32,) beam elevations, -30.67 to +10.67 degrees in 1.33 degree steps, ring 0 lowest."""
+        return np.linspace(-30.67, 10.67, self.n_rings)
+
+    def ring_ids(self) -> np.ndarray:
+        """(32*n_azimuth,) ring index of each ray of :meth:`directions`."""
+        return np.tile(np.arange(self.n_rings, dtype=np.int64), self.n_azimuth)
+
+    def directions(self, azimuth_offset: float = 0.0) -> np.ndarray:
+        """(32*n_azimuth, 3) unit ray directions in the sensor frame; the head spins clockwise
+        seen from above, starting ``azimuth_offset`` radians from the sensor x axis."""
+        el = np.deg2rad(self.elevations_deg)
+        az = azimuth_offset - 2 * np.pi * np.arange(self.n_azimuth) / self.n_azimuth
+        ce = np.cos(el)[None, :]
+        d = np.stack([
+            ce * np.cos(az)[:, None], ce * np.sin(az)[:, None],
+            np.broadcast_to(np.sin(el)[None, :], (self.n_azimuth, self.n_rings)),
+        ], axis=-1)
+        return d.reshape(-1, 3)
+
+    def sweep(self, raycaster: Raycaster, sensor_to_map: np.ndarray, rng: np.random.Generator,
+              dynamic: Mesh | None = None, ego_to_map: np.ndarray | None = None) -> np.ndarray:
+        """One revolution from pose ``sensor_to_map`` (4,4): (N,5) float32 points in the SENSOR
+        frame (x, y, z, intensity 0..255, ring 0..31). ``ego_to_map`` locates the ego body for its
+        removal when the sensor is not mounted at the LIDAR_TOP calibration."""
+        pose = np.asarray(sensor_to_map, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            raise ValueError(
+                f"sensor_to_map must be a finite (4,4) pose matrix, got shape {pose.shape}"
+            )
+        rot, origin = pose[:3, :3], pose[:3, 3]
+        n = self.n_rings * self.n_azimuth
+        # Every random draw has a fixed size, so a seed gives the same sweep whatever is hit.
+        offset = rng.uniform(0.0, 2 * np.pi / self.n_azimuth)
+        u_drop, u_detect = rng.random((2, n), dtype=np.float32)
+        range_noise, *intensity_noise = rng.standard_normal((3, n), dtype=np.float32)
+
+        dirs = self.directions(offset)
+        dirs_map = dirs @ rot.T
+        hits = raycaster.cast(origin, dirs_map, self.max_range, dynamic)
+        cos_all = -np.einsum("ij,ij->i", hits.normal, dirs_map.astype(np.float32))
+        hit = np.flatnonzero(hits.hit)
+        r = hits.range[hit].astype(np.float64)
+        cos_inc = np.clip(cos_all[hit], 0.0, 1.0)
+        mat = hits.material[hit]
+        refl, spec, retro = _REFLECTIVITY[mat], _SPECULAR[mat], _RETRO[mat]
+        # Diffuse (Lambertian) share plus a mirror glint that only shows near normal incidence;
+        # off the glint, a mirror-like surface sends the beam away (or through glass): lost.
+        glint = cos_inc**100
+        albedo = refl * (1 - spec) * cos_inc + spec * glint
+        power = np.where(retro, 1.0, albedo) / np.maximum(r / 50.0, 0.05) ** 2
+        p_detect = 1.0 - np.exp(-power / self.detect_power)
+        p_lost = 1.0 - (1.0 - self.dropout) * (1.0 - spec * (1.0 - glint))
+        r = r + self.range_sigma * range_noise[hit]
+        keep = (u_drop[hit] >= p_lost) & (u_detect[hit] < p_detect) & (r >= self.min_range)
+        pts = dirs[hit] * r[:, None]
+        keep &= ~self._in_ego_box(pts, self._sensor_to_ego(pose, ego_to_map))
+
+        falloff = 1.0 / (1.0 + (r / 80.0) ** 2)
+        inten = 255.0 * (refl * (0.3 + 0.7 * cos_inc) * (1 - spec) + spec * glint) * falloff
+        gain_noise, offset_noise = intensity_noise[0][hit], intensity_noise[1][hit]
+        inten = inten * (1.0 + self.intensity_sigma * gain_noise) + offset_noise
+        inten = np.where(retro & (cos_inc > 0.1), 255.0, inten)  # retroreflectors saturate
+
+        out = np.empty((int(keep.sum()), 5), dtype=np.float32)
+        out[:, :3] = pts[keep]
+        out[:, 3] = np.clip(np.rint(inten[keep]), 0.0, 255.0)
+        out[:, 4] = hit[keep] % self.n_rings
+        return out
+
+    def _in_ego_box(self, pts: np.ndarray, sensor_to_ego: np.ndarray) -> np.ndarray:
+        ego = pts @ sensor_to_ego[:3, :3].T + sensor_to_ego[:3, 3]
+        x0, x1, y0, y1, z0, z1 = self.ego_box
+        return ((ego[:, 0] >= x0) & (ego[:, 0] <= x1) & (ego[:, 1] >= y0) & (ego[:, 1] <= y1)
+                & (ego[:, 2] >= z0) & (ego[:, 2] <= z1))
+
+    @staticmethod
+    def _sensor_to_ego(sensor_to_map: np.ndarray, ego_to_map: np.ndarray | None) -> np.ndarray:
+        if ego_to_map is None:
+            return _SENSOR_TO_EGO
+        return np.linalg.solve(np.asarray(ego_to_map, dtype=np.float64), sensor_to_map)
