@@ -1,0 +1,328 @@
+"""Evaluate a model: embed databases and queries, retrieve per map with FAISS, score, write files.
+
+The paper's in-domain evaluation (section 3.5.2) with everything SPEC §5 adds: the database
+scans of each map form that map's index; every val (and, separately, test) query of map m is
+searched against map m only; the top K = max(10, 1 % of classes, 1 % of each database, 1 % of
+queries) come back; :mod:`placecell.metrics` turns them into Recall@K at 2/5/9/18/25 m, chance
+level, MAR and F1max. An output folder gets::
+
+    metrics.json      everything (``"metrics"`` is exactly what recompute_from_csv returns)
+    metrics.md        the paper's table layout (Recall@1 / Recall@1 % per map + mean), then all numbers
+    retrievals.csv    one row per query with its top K (format in the file's ``#`` header)
+    plots/            recall_vs_k_<set>.png, recall_vs_radius_<set>.png, pr_<set>.png
+
+Example::
+
+    result = evaluate(model, dataset, split, cfg.eval, "runs/x/eval", embed=EmbedSettings(decimation=20))
+    again = recompute_from_csv("runs/x/eval/retrievals.csv")   # == result["metrics"]
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from placecell import __version__, plots
+from placecell import metrics as M
+from placecell.summary import headline_radius, render_markdown
+from placecell.data.record import DataError, ProblemLog, ScanRecord
+from placecell.embed import embed_records, surviving
+from placecell.index import PlaceIndex, model_checksum
+from placecell.runs import atomic_write_json, atomic_write_text
+
+QUERY_SETS = ("val", "test")
+
+
+@dataclass
+class EmbedSettings:
+    """How scans become model inputs at evaluation: the fixed seeded decimation and batching."""
+
+    decimation: int = 20
+    num_points: int | None = None  # None: AugmentConfig's nominal_points // decimation
+    seed: int = 0
+    batch_size: int = 64
+    workers: int = 0
+    device: str | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Any, workers: int = 0, device: str | None = None) -> EmbedSettings:
+        """The settings of a run's :class:`placecell.config.Config`: its decimation, points, eval seed."""
+        return cls(decimation=cfg.augment.decimation, num_points=cfg.augment.points_per_sample,
+                   seed=cfg.eval.decimation_seed, batch_size=cfg.eval.batch_size, workers=workers, device=device)
+
+
+def _ev(cfg_eval: Any, name: str, default: Any) -> Any:
+    """A field of an EvalConfig (or of a whole Config's ``eval``), or the default."""
+    cfg_eval = getattr(cfg_eval, "eval", cfg_eval)
+    return getattr(cfg_eval, name, default) if cfg_eval is not None else default
+
+
+def retrieve(index: PlaceIndex, emb: np.ndarray, queries: Sequence[ScanRecord], matched: np.ndarray,
+             query_set: str, k: int, radii: Sequence[float]) -> M.Retrievals:
+    """Search every query among its own map's database and tabulate the top ``k`` (see Retrievals)."""
+    radii = tuple(float(r) for r in radii)
+    parts = []
+    names = np.array([q.map_name for q in queries])
+    for name in sorted(set(names.tolist())):
+        sel = np.flatnonzero(names == name)
+        qxy = np.array([[queries[i].x, queries[i].y] for i in sel], dtype=np.float64).reshape(-1, 2)
+        if name in index.maps:
+            scores, rows = index.search(name, emb[sel], k)
+            db_rows = index.rows_of(name)
+        else:  # a map without database scans: nothing to retrieve, every query unmatched
+            scores, rows = np.full((len(sel), k), np.nan, np.float32), np.full((len(sel), k), -1, np.int64)
+            db_rows = np.zeros(0, dtype=np.int64)
+        parts.append(M.Retrievals(
+            [queries[i].token for i in sel], [name] * len(sel), [query_set] * len(sel), matched[sel].astype(bool),
+            qxy, np.full(len(sel), len(db_rows), dtype=np.int64),
+            M.count_within(qxy, index.meta.cell_xy(db_rows), radii),
+            M.count_within(qxy, index.meta.pose_xy(db_rows), radii),
+            index.meta.tokens(rows), index.meta.cell_xy(rows), index.meta.pose_xy(rows),
+            scores.astype(np.float64), radii,
+        ))
+    return M.Retrievals.concat(parts)
+
+
+def _queries(split: Any, which: str) -> tuple[list[ScanRecord], np.ndarray]:
+    """All queries of one set over the evaluated maps (matched first per map) and their matched flags."""
+    recs, flags = [], []
+    for m in split.eval_maps():
+        hit, miss = split.queries(m, which, matched=True), split.queries(m, which, matched=False)
+        recs += hit + miss
+        flags += [True] * len(hit) + [False] * len(miss)
+    return recs, np.array(flags, dtype=bool)
+
+
+def _build_index(model: Any, dataset: Any, split: Any, embed: EmbedSettings,
+                 kind: str) -> tuple[PlaceIndex, ProblemLog]:
+    """Embed the database scans of the evaluated maps and index them per map."""
+    db = [r for m in split.eval_maps() for r in split.database(m)]
+    emb, problems = embed_records(model, dataset, db, description="database", **asdict(embed))
+    kept = surviving(db, problems)
+    if not kept:
+        raise DataError(dataset.root, f"none of the {len(db)} database scans could be loaded "
+                        f"({problems.counts()})", "check the scan files (placecell stats lists the problems)")
+    index = PlaceIndex.build(emb, kept, split.classes, model_checksum=model_checksum(model),
+                             protocol=split.protocol, kind=kind)
+    return index, problems
+
+
+def _embed_queries(model: Any, dataset: Any, split: Any, which: str, embed: EmbedSettings,
+                   matched_only: bool = False) -> tuple[list[ScanRecord], np.ndarray, np.ndarray, ProblemLog]:
+    """Embeddings of one query set (the loadable scans), their records and matched flags, the problems."""
+    recs, flags = _queries(split, which)
+    if matched_only:
+        recs, flags = [r for r, f in zip(recs, flags) if f], flags[flags]
+    emb, problems = embed_records(model, dataset, recs, description=f"{which} queries", **asdict(embed))
+    bad = {p.token for p in problems.problems}
+    keep = np.array([r.token not in bad for r in recs], dtype=bool)
+    return surviving(recs, problems), flags[keep], emb, problems
+
+
+def evaluate(model: Any, dataset: Any, split: Any, cfg_eval: Any, out_dir: Path | str, *,
+             embed: EmbedSettings | None = None, index_kind: str = "exact",
+             extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Full evaluation of ``model`` on ``split``; writes the output folder and returns metrics.json's content.
+
+    ``cfg_eval`` is a :class:`placecell.config.EvalConfig` (radii, ks, distance, percent_of,
+    decimation_seed, batch_size), a whole Config (then its augment settings embed too), or None
+    for the defaults; ``embed`` sets the decimation and number of points (its seed and batch size
+    are taken from an EvalConfig when one is given). ``extra`` is added to metrics.json.
+    """
+    out_dir = Path(out_dir)
+    embed = _settings(embed, cfg_eval)
+    radii = tuple(float(r) for r in _ev(cfg_eval, "radii", M.RADII))
+    ks = tuple(int(k) for k in _ev(cfg_eval, "ks", M.FIXED_KS))
+    distance = _ev(cfg_eval, "distance", "cell")
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    index, problems = _build_index(model, dataset, split, embed, index_kind)
+    timing["embed_database_s"] = time.perf_counter() - t0
+    sets = []
+    for which in QUERY_SETS:
+        t0 = time.perf_counter()
+        recs, flags, emb, qp = _embed_queries(model, dataset, split, which, embed)
+        problems.problems += qp.problems
+        timing[f"embed_{which}_s"] = time.perf_counter() - t0
+        if recs:
+            sets.append((which, recs, flags, emb))
+    if not sets:
+        raise DataError(dataset.root, "the split has no val or test queries that could be loaded",
+                        "check the protocol and the dataset (placecell stats prints the split)")
+    counts = [int(sum(1 for r, f in zip(recs, flags) if f and r.map_name == m))
+              for _, recs, flags, _ in sets for m in split.eval_maps()]
+    k = M.k_needed(split.classes.num_classes, list(index.schema["counts"].values()), counts, ks)
+    t0 = time.perf_counter()
+    ret = M.Retrievals.concat([retrieve(index, emb, recs, flags, which, k, radii) for which, recs, flags, emb in sets])
+    timing["retrieve_s"] = time.perf_counter() - t0
+    meta = {"format": "placecell-retrievals", "version": 1, "num_classes": split.classes.num_classes,
+            "distance": distance, "ks": list(ks), "k_retrieved": k, "score": index.schema["score"]}
+    result = {
+        "placecell_version": __version__, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "dataset": {"name": getattr(dataset, "name", ""), "root": str(getattr(dataset, "root", "")),
+                    "kind": getattr(dataset, "kind", "")},
+        "protocol": split.protocol, "split_unit": split.split_unit, "holdout_map": split.holdout_map,
+        "description": split.description, "model_checksum": index.schema["model_checksum"],
+        "class_checksum": split.classes.checksum(), "num_classes": split.classes.num_classes,
+        "cell_size": split.classes.cell_size, "percent_of": _ev(cfg_eval, "percent_of", "classes"),
+        "index": {"kind": index_kind, "metric": index.schema["metric"], "counts": index.schema["counts"]},
+        "embedding": asdict(embed), "k_retrieved": k, "timing": timing, "problems": problem_summary(problems),
+        "metrics": json_safe(M.summarize(ret, split.classes.num_classes, distance, ks)),
+        "out_dir": str(out_dir), **(extra or {}),
+    }
+    write_outputs(result, ret, meta, out_dir)
+    return result
+
+
+def write_outputs(result: dict, ret: M.Retrievals, meta: dict, out_dir: Path) -> None:
+    """retrievals.csv, metrics.json, metrics.md and the plots, each written atomically."""
+    plot_dir = out_dir / "plots"
+    distance = result["metrics"]["distance"]
+    files = {"retrievals": str(out_dir / "retrievals.csv"), "metrics_json": str(out_dir / "metrics.json"),
+             "metrics_md": str(out_dir / "metrics.md"), "plots": []}
+    atomic_write_text(out_dir / "retrievals.csv", M.write_csv(ret, meta))
+    radius = float(headline_radius(list(ret.radii)))
+    for qset in sorted(set(ret.query_set)):
+        sub = ret.subset(np.array([s == qset for s in ret.query_set]))
+        files["plots"] += [str(p) for p in (
+            plots.recall_vs_k(sub, plot_dir / f"recall_vs_k_{qset}.png", radius, distance,
+                              f"{qset}: Recall@K within {radius:g} m"),
+            plots.recall_vs_radius(sub, plot_dir / f"recall_vs_radius_{qset}.png", 1, distance,
+                                   f"{qset}: Recall@1 vs radius"),
+            plots.precision_recall(sub, plot_dir / f"pr_{qset}.png", radius, distance,
+                                   f"{qset}: precision-recall within {radius:g} m"),
+        )]
+    result["files"] = files
+    atomic_write_text(out_dir / "metrics.md", render_markdown(result))
+    atomic_write_json(out_dir / "metrics.json", result)
+
+
+def recompute_from_csv(path: Path | str) -> dict[str, Any]:
+    """Every metric again from ``retrievals.csv`` alone; equals metrics.json's ``"metrics"``."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "no such retrievals file", "pass the retrievals.csv of an evaluation folder")
+    try:
+        ret, meta = M.read_csv(path.read_text(encoding="utf-8"), str(path))
+    except ValueError as exc:
+        raise DataError(path, str(exc).removeprefix(f"{path}: "), "pass a file written by placecell evaluate") from None
+    return json_safe(M.summarize(ret, int(meta["num_classes"]), meta["distance"], tuple(meta["ks"])))
+
+
+def quick_recall(model: Any, dataset: Any, split: Any, cfg_eval: Any = None, *, embed: EmbedSettings | None = None,
+                 radii: Sequence[float] = (18.0, 2.0)) -> dict[str, Any]:
+    """Recall@1 (MAR over maps) at 18 m and 2 m on the matched val queries, no files: for training.
+
+    Pass the run's whole Config as ``cfg_eval`` so that queries get the run's eval view.
+
+    Keys: ``"recall@1/18m"``, ``"recall@1/2m"`` (means over maps), ``"<map>/recall@1/18m"`` …,
+    ``"n_queries"``, ``"n_problems"``.
+    """
+    embed = _settings(embed, cfg_eval)
+    distance = _ev(cfg_eval, "distance", "cell")
+    index, problems = _build_index(model, dataset, split, embed, "exact")
+    recs, flags, emb, qp = _embed_queries(model, dataset, split, "val", embed, matched_only=True)
+    out: dict[str, Any] = {"n_queries": len(recs), "n_problems": len(problems) + len(qp)}
+    if not recs:
+        return {**out, **{f"recall@1/{r:g}m": float("nan") for r in radii}}
+    ret = retrieve(index, emb, recs, flags, "val", 1, radii)
+    dist = ret.dist(distance)
+    names = np.array(ret.map_name)
+    for r in radii:
+        per_map = {m: M.recall(dist[names == m], 1, r) for m in sorted(set(ret.map_name))}
+        out.update({f"{m}/recall@1/{r:g}m": v for m, v in per_map.items()})
+        out[f"recall@1/{r:g}m"] = float(np.mean(list(per_map.values())))
+    return out
+
+
+def _settings(embed: EmbedSettings | None, cfg_eval: Any) -> EmbedSettings:
+    """``embed``, else the defaults; a whole Config gives its own, an EvalConfig its seed and batch size."""
+    if embed is None and hasattr(cfg_eval, "augment"):
+        return EmbedSettings.from_config(cfg_eval)
+    embed = EmbedSettings() if embed is None else EmbedSettings(**asdict(embed))
+    if cfg_eval is not None:
+        embed.seed = int(_ev(cfg_eval, "decimation_seed", embed.seed))
+        embed.batch_size = int(_ev(cfg_eval, "batch_size", embed.batch_size))
+    return embed
+
+
+def problem_summary(problems: ProblemLog, limit: int = 50) -> dict[str, Any]:
+    """Counts by kind plus the first ``limit`` bad scans by name (never dropped silently)."""
+    return {"count": len(problems), "by_kind": problems.counts(),
+            "scans": [{"token": p.token, "path": str(p.path), "problem": p.problem} for p in problems.problems[:limit]]}
+
+
+def json_safe(obj: Any) -> Any:
+    """NaN/inf → None and numpy scalars → Python, so metrics.json is strict JSON and compares equal."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def load_for_eval(checkpoint: Path | str, dataroot: Path | str | None = None, device: str = "cpu",
+                  allow_other_data: bool = False) -> tuple[Any, Any, Any]:
+    """The trained model of a checkpoint (or run folder), its dataset and the run's split of it.
+
+    The split must give the class set the model was trained with, unless ``allow_other_data``
+    (out-of-domain evaluation on another dataset).
+    """
+    from placecell.data import open_dataset
+    from placecell.protocols import make_split
+    from placecell.training.checkpoint import load_trained
+
+    trained = load_trained(checkpoint, device)
+    d = trained.config.data
+    dataset = open_dataset(Path(dataroot) if dataroot is not None else d.dataroot)
+    split = make_split(dataset.records, d.protocol, d.cell_size, d.split_unit, d.holdout_map)
+    if not allow_other_data and split.classes.checksum() != trained.classes.checksum():
+        raise DataError(dataset.root, f"this data gives {split.classes.num_classes} classes (checksum "
+                        f"{split.classes.checksum()[:12]}…), the checkpoint {trained.path} was trained on "
+                        f"{trained.classes.num_classes} ({trained.classes.checksum()[:12]}…)",
+                        f"evaluate on the run's dataroot ({d.dataroot}) or pass --allow-other-data for "
+                        "out-of-domain evaluation")
+    return trained, dataset, split
+
+
+def evaluate_checkpoint(checkpoint: Path | str, *, dataroot: Path | str | None = None,
+                        out_dir: Path | str | None = None, device: str = "cpu", workers: int = 0, index_kind: str = "exact",
+                        allow_other_data: bool = False) -> dict[str, Any]:
+    """:func:`evaluate` a checkpoint or run folder with the run's own settings.
+
+    ``out_dir`` defaults to ``<run>/eval-<checkpoint name>/`` (beside ``checkpoints/``).
+    """
+    from placecell.runs import find_run
+
+    trained, dataset, split = load_for_eval(checkpoint, dataroot, device, allow_other_data)
+    if out_dir is None:
+        try:
+            out_dir = find_run(trained.path).root / f"eval-{trained.path.stem}"
+        except DataError:
+            out_dir = trained.path.parent / f"eval-{trained.path.stem}"
+    embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
+    return evaluate(trained.model, dataset, split, trained.config.eval, out_dir, embed=embed, index_kind=index_kind,
+                    extra={"checkpoint": {"path": str(trained.path), "epoch": trained.epoch}})
+
+
+def index_checkpoint(checkpoint: Path | str, dataroot: Path | str | None, out: Path | str, *, kind: str = "exact",
+                     device: str = "cpu", workers: int = 0) -> tuple[PlaceIndex, ProblemLog]:
+    """Embed the split's database scans with a checkpoint's model and save the index folder at ``out``."""
+    trained, dataset, split = load_for_eval(checkpoint, dataroot, device)
+    embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
+    index, problems = _build_index(trained.model, dataset, split, embed, kind)
+    index.schema["embedding"] = asdict(embed)
+    index.schema["checkpoint"] = str(trained.path)
+    index.save(out)
+    return index, problems

@@ -1,0 +1,99 @@
+"""Evaluation figures drawn from a :class:`~placecell.metrics.Retrievals` table (PNG, matplotlib Agg).
+
+Each figure is one query set, one line per map: recall against K, recall against the radius,
+and the precision–recall curve of the top-1 retrieval over the score threshold. Files are
+written atomically.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from placecell import metrics as M
+from placecell.runs import atomic_write_bytes
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    return plt, fig, ax
+
+
+def _save(plt, fig, ax, path: Path) -> Path:
+    ax.grid(True, alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="best")
+    else:
+        ax.text(0.5, 0.5, "no queries to plot", ha="center", va="center", transform=ax.transAxes)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def _by_map(ret: M.Retrievals, matched_only: bool = True):
+    for name in sorted(set(ret.map_name)):
+        mask = np.array([m == name for m in ret.map_name])
+        if matched_only:
+            mask &= ret.matched.astype(bool)
+        if mask.any():
+            yield name, ret.subset(mask)
+
+
+def recall_vs_k(ret: M.Retrievals, path: Path, radius: float, distance: str = "cell", title: str = "") -> Path:
+    """Recall@K for K = 1 .. K_max at one radius, per map."""
+    plt, fig, ax = _figure()
+    for name, sub in _by_map(ret):
+        ks = np.arange(1, sub.score.shape[1] + 1)
+        ax.plot(ks, M.recall_curve(sub.dist(distance), ks, radius), label=f"{name} (n={len(sub)})")
+    ax.set_xscale("log")
+    ax.set_xlabel("K (retrieved database scans)")
+    ax.set_ylabel(f"Recall@K within {radius:g} m")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or f"Recall vs K ({distance} distance)")
+    return _save(plt, fig, ax, path)
+
+
+def recall_vs_radius(ret: M.Retrievals, path: Path, k: int = 1, distance: str = "cell", title: str = "",
+                     max_radius: float = 30.0) -> Path:
+    """Recall@k against the match radius (0.5 m to ``max_radius``), per map; reported radii dotted."""
+    plt, fig, ax = _figure()
+    radii = np.linspace(0.5, max_radius, 60)
+    for name, sub in _by_map(ret):
+        dist = sub.dist(distance)
+        ax.plot(radii, [M.recall(dist, k, r) for r in radii], label=f"{name} (n={len(sub)})")
+    for r in ret.radii:
+        ax.axvline(r, color="grey", linestyle=":", linewidth=0.8)
+    ax.set_xlabel("match radius R (m)")
+    ax.set_ylabel(f"Recall@{k}")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or f"Recall@{k} vs radius ({distance} distance)")
+    return _save(plt, fig, ax, path)
+
+
+def precision_recall(ret: M.Retrievals, path: Path, radius: float, distance: str = "cell", title: str = "") -> Path:
+    """Precision–recall of the top-1 retrieval over the score threshold, matched and unmatched queries."""
+    plt, fig, ax = _figure()
+    j = list(ret.radii).index(radius)
+    for name, sub in _by_map(ret, matched_only=False):
+        correct = M.hits(sub.dist(distance), 1, radius)
+        positives = int((sub.positives(distance)[:, j] > 0).sum())
+        curve = M.pr_curve(sub.score[:, 0], correct, positives)
+        best = M.f1_max(sub.score[:, 0], correct, positives)
+        ax.plot(curve["recall"], curve["precision"], marker=".", markersize=3,
+                label=f"{name} (F1max {best['f1max']:.2f})")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or f"Precision-recall of top-1 within {radius:g} m")
+    return _save(plt, fig, ax, path)
