@@ -1,0 +1,28 @@
+# The demo (`placecell demo`): the simulator's `small` world, the lite model, a few epochs.
+# Sizing: the small world has about 1,480 training scans, so 3 epochs are ~4,400 samples. The lite
+# model costs ~0.07 CPU-seconds per sample and ran at ~10 samples/s on 2 shared, busy cores
+# (bench/bench_train.py): 5–8 minutes. Validation (embedding every database scan) runs once, at the end.
+data:
+  dataroot: worlds/small
+  protocol: paper
+  split_unit: keyframe
+  cell_size: 1.0
+model:
+  preset: lite
+  embedding_dim: 256
+  normalize: true
+augment:
+  decimation: 20
+train:
+  epochs: 3
+  batch_size: 32
+  lr: 0.002
+  scheduler: cosine
+  warmup: 20
+  workers: 1
+  threads: 2
+  device: cpu
+  val_every: 3
+  log_every: 10
+run:
+  name: demo

@@ -1,0 +1,53 @@
+"""Optimiser and learning-rate schedule from :class:`placecell.config.TrainConfig`.
+
+The schedule is a pure function of the global step (linear warm-up, then cosine / step / constant),
+stepped once per optimiser step. It therefore resumes exactly from ``scheduler.state_dict()``,
+and its horizon (``epochs × steps_per_epoch``) does not depend on ``max_steps``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from placecell.config import TrainConfig
+
+
+def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """Adam, AdamW or SGD (with momentum) at ``cfg.lr`` and ``cfg.weight_decay``."""
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+class LRFactor:
+    """The multiplier of the base learning rate at a global step (a callable object, so it pickles)."""
+
+    def __init__(self, cfg: TrainConfig, steps_per_epoch: int) -> None:
+        self.kind = cfg.scheduler
+        self.warmup = cfg.warmup
+        self.total = max(cfg.epochs * steps_per_epoch, 1)
+        self.steps_per_epoch = max(steps_per_epoch, 1)
+        self.step_epochs = cfg.step_epochs
+        self.gamma = cfg.gamma
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup:
+            return (step + 1) / self.warmup
+        if self.kind == "cosine":
+            span = max(self.total - self.warmup, 1)
+            progress = min((step - self.warmup) / span, 1.0)
+            return 0.5 * (1.0 + math.cos(math.pi * progress))
+        if self.kind == "step":
+            return self.gamma ** ((step // self.steps_per_epoch) // self.step_epochs)
+        return 1.0
+
+
+def build_scheduler(
+    optimizer: torch.optim.Optimizer, cfg: TrainConfig, steps_per_epoch: int
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """A per-step :class:`~torch.optim.lr_scheduler.LambdaLR` over :class:`LRFactor`."""
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, LRFactor(cfg, steps_per_epoch))
