@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -48,7 +49,6 @@ def stats(
     from placecell import stats as core
     from placecell.data import open_dataset
     from placecell.protocols import make_split
-    from placecell.report import info, print_table
 
     dataset = open_dataset(dataroot, kind=kind)
     try:
@@ -60,14 +60,22 @@ def stats(
     if json_out:
         typer.echo(json.dumps(result))
         return
-    title = f"{dataset.name}: protocol {split.protocol}, split unit {split.split_unit}, cell {cell_size:g} m"
+    show_stats(result, dataset.name, split, checked_scans=check_scans)
+
+
+def show_stats(result: dict, name: str, split: Any, checked_scans: bool = False) -> None:
+    """Print Table 1, the ratios and the scan problems of a :func:`placecell.stats.compute_stats` result."""
+    from placecell import stats as core
+    from placecell.report import info, print_table
+
+    title = f"{name}: protocol {split.protocol}, split unit {split.split_unit}, cell {split.cell_size:g} m"
     columns, rows = core.table1_rows(result)
     print_table(title, columns, rows, caption=f"C = {result['classes_total']:,} classes in all")
     info(split.description)
     columns, rows = core.ratio_rows(result)
     print_table("Ratios", columns, rows)
     kinds, files = core.problem_rows(result)
-    checked = "listing and loading" if check_scans else "listing only; --check-scans loads every scan"
+    checked = "listing and loading" if checked_scans else "listing only; --check-scans loads every scan"
     if kinds:
         print_table(f"Scan problems ({checked})", ["problem", "scans"], kinds)
         print_table("First problem files", ["problem", "file"], files)
