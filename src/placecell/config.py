@@ -27,6 +27,7 @@ from placecell.augment import AugmentConfig
 from placecell.data.record import DataError
 from placecell.losses import LossConfig
 from placecell.models import ModelConfig
+from placecell.training.objectives import ContrastiveConfig
 
 
 class ConfigError(DataError):
@@ -77,6 +78,11 @@ class TrainConfig(_Section):
     max_steps: int | None = Field(
         None, ge=1, description="stop after this many steps in total; the schedule still spans all epochs"
     )
+    objective: Literal["classification", "contrastive"] = Field(
+        "classification", description="masked cross-entropy over cells (paper) or triplet loss (contrastive section)"
+    )
+    precision: Literal["fp32", "bf16"] = Field("fp32", description="bf16: autocast the model's forward pass")
+    fused: bool = Field(True, description="adam/adamw: torch's fused kernel where the device has one")
 
 
 class EvalConfig(_Section):
@@ -104,9 +110,23 @@ class Config(_Section):
     model: ModelConfig = Field(default_factory=ModelConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
     loss: LossConfig = Field(default_factory=LossConfig)
+    contrastive: ContrastiveConfig = Field(default_factory=ContrastiveConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
     eval: EvalConfig = Field(default_factory=EvalConfig)
     run: RunConfig = Field(default_factory=RunConfig)
+
+    @model_validator(mode="after")
+    def _contrastive_fits(self) -> Config:
+        if self.train.objective != "contrastive":
+            return self
+        k = self.contrastive.scans_per_place
+        if self.train.batch_size % k:
+            raise ValueError(f"train.batch_size ({self.train.batch_size}) must be a multiple of "
+                             f"contrastive.scans_per_place ({k}): a batch is P places × K scans")
+        if self.model.head != "linear":
+            raise ValueError(f"model.head={self.model.head} is a class decoder, which train.objective=contrastive "
+                             "does not have; leave model.head at linear")
+        return self
 
 
 def load_config(path: Path | str | None = None, overrides: Sequence[str] = ()) -> Config:
@@ -189,6 +209,8 @@ def _validate(raw: dict[str, Any], source: str, overrides: list[str] | None = No
             source = next((f"override {o!r}" for o in overrides if _same_branch(o.partition("=")[0], loc)), source)
         if err["type"] == "extra_forbidden":
             problem = f"{loc}: unknown key"
+        elif not loc:  # a rule across sections: its message names the keys
+            problem = str(err["msg"]).removeprefix("Value error, ")
         else:
             problem = f"{loc}: {err['msg']} (got {err.get('input')!r})"
         more = len(exc.errors()) - 1

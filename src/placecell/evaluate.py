@@ -11,6 +11,10 @@ level, MAR and F1max. An output folder gets::
     retrievals.csv    one row per query with its top K (format in the file's ``#`` header)
     plots/            recall_vs_k_<set>.png, recall_vs_radius_<set>.png, pr_<set>.png
 
+A method that is not a model (Scan Context, :mod:`placecell.baselines.evaluate_sc`) goes through
+the same path as a :class:`Retriever` (encode scans, index them per map) handed to
+:func:`evaluate_with`, so its files and numbers are directly comparable.
+
 Example::
 
     result = evaluate(model, dataset, split, cfg.eval, "runs/x/eval", embed=EmbedSettings(decimation=20))
@@ -25,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -58,13 +62,51 @@ class EmbedSettings:
                    seed=cfg.eval.decimation_seed, batch_size=cfg.eval.batch_size, workers=workers, device=device)
 
 
+class Retriever(Protocol):
+    """What evaluation needs of a method: encode scans, index database encodings per map.
+
+    The index answers ``maps``, ``rows_of(map)``, ``search(map, encodings, k) -> (scores, rows)``
+    (higher score = more similar), ``meta`` (an :class:`~placecell.index.IndexMeta`) and ``schema``
+    (``model_checksum``, ``kind``, ``metric``, ``score``, ``counts``), as :class:`PlaceIndex` does.
+    """
+
+    def encode(self, dataset: Any, records: Sequence[ScanRecord], description: str) -> tuple[np.ndarray, ProblemLog]:
+        """Encodings of the loadable scans among ``records`` (in order) and the problems."""
+        ...
+
+    def index(self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any) -> Any: ...
+
+    def describe(self) -> dict[str, Any]:
+        """What metrics.json records about the method (e.g. ``{"embedding": ...}``)."""
+        ...
+
+
+@dataclass
+class ModelRetriever:
+    """A place model: :func:`embed_records` with ``embed`` settings, a FAISS :class:`PlaceIndex` of ``kind``."""
+
+    model: Any
+    embed: EmbedSettings
+    kind: str = "exact"
+
+    def encode(self, dataset: Any, records: Sequence[ScanRecord], description: str) -> tuple[np.ndarray, ProblemLog]:
+        return embed_records(self.model, dataset, records, description=description, **asdict(self.embed))
+
+    def index(self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any) -> PlaceIndex:
+        return PlaceIndex.build(encodings, records, split.classes, model_checksum=model_checksum(self.model),
+                                protocol=split.protocol, kind=self.kind)
+
+    def describe(self) -> dict[str, Any]:
+        return {"embedding": asdict(self.embed)}
+
+
 def _ev(cfg_eval: Any, name: str, default: Any) -> Any:
     """A field of an EvalConfig (or of a whole Config's ``eval``), or the default."""
     cfg_eval = getattr(cfg_eval, "eval", cfg_eval)
     return getattr(cfg_eval, name, default) if cfg_eval is not None else default
 
 
-def retrieve(index: PlaceIndex, emb: np.ndarray, queries: Sequence[ScanRecord], matched: np.ndarray,
+def retrieve(index: Any, emb: np.ndarray, queries: Sequence[ScanRecord], matched: np.ndarray,
              query_set: str, k: int, radii: Sequence[float]) -> M.Retrievals:
     """Search every query among its own map's database and tabulate the top ``k`` (see Retrievals)."""
     radii = tuple(float(r) for r in radii)
@@ -100,27 +142,24 @@ def _queries(split: Any, which: str) -> tuple[list[ScanRecord], np.ndarray]:
     return recs, np.array(flags, dtype=bool)
 
 
-def _build_index(model: Any, dataset: Any, split: Any, embed: EmbedSettings,
-                 kind: str) -> tuple[PlaceIndex, ProblemLog]:
-    """Embed the database scans of the evaluated maps and index them per map."""
+def _build_index(method: Retriever, dataset: Any, split: Any) -> tuple[Any, ProblemLog]:
+    """Encode the database scans of the evaluated maps and index them per map."""
     db = [r for m in split.eval_maps() for r in split.database(m)]
-    emb, problems = embed_records(model, dataset, db, description="database", **asdict(embed))
+    emb, problems = method.encode(dataset, db, "database")
     kept = surviving(db, problems)
     if not kept:
         raise DataError(dataset.root, f"none of the {len(db)} database scans could be loaded "
                         f"({problems.counts()})", "check the scan files (placecell stats lists the problems)")
-    index = PlaceIndex.build(emb, kept, split.classes, model_checksum=model_checksum(model),
-                             protocol=split.protocol, kind=kind)
-    return index, problems
+    return method.index(emb, kept, split), problems
 
 
-def _embed_queries(model: Any, dataset: Any, split: Any, which: str, embed: EmbedSettings,
+def _embed_queries(method: Retriever, dataset: Any, split: Any, which: str,
                    matched_only: bool = False) -> tuple[list[ScanRecord], np.ndarray, np.ndarray, ProblemLog]:
-    """Embeddings of one query set (the loadable scans), their records and matched flags, the problems."""
+    """Encodings of one query set (the loadable scans), their records and matched flags, the problems."""
     recs, flags = _queries(split, which)
     if matched_only:
         recs, flags = [r for r, f in zip(recs, flags) if f], flags[flags]
-    emb, problems = embed_records(model, dataset, recs, description=f"{which} queries", **asdict(embed))
+    emb, problems = method.encode(dataset, recs, f"{which} queries")
     bad = {p.token for p in problems.problems}
     keep = np.array([r.token not in bad for r in recs], dtype=bool)
     return surviving(recs, problems), flags[keep], emb, problems
@@ -136,19 +175,25 @@ def evaluate(model: Any, dataset: Any, split: Any, cfg_eval: Any, out_dir: Path 
     for the defaults; ``embed`` sets the decimation and number of points (its seed and batch size
     are taken from an EvalConfig when one is given). ``extra`` is added to metrics.json.
     """
+    return evaluate_with(ModelRetriever(model, _settings(embed, cfg_eval), index_kind), dataset, split, cfg_eval,
+                         out_dir, extra=extra)
+
+
+def evaluate_with(method: Retriever, dataset: Any, split: Any, cfg_eval: Any, out_dir: Path | str, *,
+                  extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """:func:`evaluate` for any :class:`Retriever`: the same retrieval, metrics and files."""
     out_dir = Path(out_dir)
-    embed = _settings(embed, cfg_eval)
     radii = tuple(float(r) for r in _ev(cfg_eval, "radii", M.RADII))
     ks = tuple(int(k) for k in _ev(cfg_eval, "ks", M.FIXED_KS))
     distance = _ev(cfg_eval, "distance", "cell")
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    index, problems = _build_index(model, dataset, split, embed, index_kind)
+    index, problems = _build_index(method, dataset, split)
     timing["embed_database_s"] = time.perf_counter() - t0
     sets = []
     for which in QUERY_SETS:
         t0 = time.perf_counter()
-        recs, flags, emb, qp = _embed_queries(model, dataset, split, which, embed)
+        recs, flags, emb, qp = _embed_queries(method, dataset, split, which)
         problems.problems += qp.problems
         timing[f"embed_{which}_s"] = time.perf_counter() - t0
         if recs:
@@ -172,8 +217,8 @@ def evaluate(model: Any, dataset: Any, split: Any, cfg_eval: Any, out_dir: Path 
         "description": split.description, "model_checksum": index.schema["model_checksum"],
         "class_checksum": split.classes.checksum(), "num_classes": split.classes.num_classes,
         "cell_size": split.classes.cell_size, "percent_of": _ev(cfg_eval, "percent_of", "classes"),
-        "index": {"kind": index_kind, "metric": index.schema["metric"], "counts": index.schema["counts"]},
-        "embedding": asdict(embed), "k_retrieved": k, "timing": timing, "problems": problem_summary(problems),
+        "index": {"kind": index.schema["kind"], "metric": index.schema["metric"], "counts": index.schema["counts"]},
+        **method.describe(), "k_retrieved": k, "timing": timing, "problems": problem_summary(problems),
         "metrics": json_safe(M.summarize(ret, split.classes.num_classes, distance, ks)),
         "out_dir": str(out_dir), **(extra or {}),
     }
@@ -225,10 +270,10 @@ def quick_recall(model: Any, dataset: Any, split: Any, cfg_eval: Any = None, *, 
     Keys: ``"recall@1/18m"``, ``"recall@1/2m"`` (means over maps), ``"<map>/recall@1/18m"`` …,
     ``"n_queries"``, ``"n_problems"``.
     """
-    embed = _settings(embed, cfg_eval)
+    method = ModelRetriever(model, _settings(embed, cfg_eval))
     distance = _ev(cfg_eval, "distance", "cell")
-    index, problems = _build_index(model, dataset, split, embed, "exact")
-    recs, flags, emb, qp = _embed_queries(model, dataset, split, "val", embed, matched_only=True)
+    index, problems = _build_index(method, dataset, split)
+    recs, flags, emb, qp = _embed_queries(method, dataset, split, "val", matched_only=True)
     out: dict[str, Any] = {"n_queries": len(recs), "n_problems": len(problems) + len(qp)}
     if not recs:
         return {**out, **{f"recall@1/{r:g}m": float("nan") for r in radii}}
@@ -321,7 +366,7 @@ def index_checkpoint(checkpoint: Path | str, dataroot: Path | str | None, out: P
     """Embed the split's database scans with a checkpoint's model and save the index folder at ``out``."""
     trained, dataset, split = load_for_eval(checkpoint, dataroot, device)
     embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
-    index, problems = _build_index(trained.model, dataset, split, embed, kind)
+    index, problems = _build_index(ModelRetriever(trained.model, embed, kind), dataset, split)
     index.schema["embedding"] = asdict(embed)
     index.schema["checkpoint"] = str(trained.path)
     index.save(out)

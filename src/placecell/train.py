@@ -2,7 +2,10 @@
 
 :func:`train` opens the dataset, makes the protocol's split, labels the training scans with the
 class space φ built from them, and runs epochs of augmented batches through the model and the
-masked cross-entropy (neighbour table computed once). Every epoch it writes ``last.pt``; every
+run's objective (:mod:`placecell.training.objectives`: the paper's masked cross-entropy, or a
+triplet loss on the same encoder — the objective picks the batches and computes the loss; the
+loop is the same). ``train.precision=bf16`` runs the forward pass under bfloat16 autocast (the
+loss in float32). Every epoch it writes ``last.pt``; every
 ``val_every`` epochs it measures validation Recall@1 (18 m, mean over maps) through
 :func:`placecell.evaluate.quick_recall` and keeps the best as ``best.pt``. A run resumes from
 any of its checkpoints to the same weights an uninterrupted run reaches (CPU, same config).
@@ -34,16 +37,17 @@ from placecell.config import Config, ConfigError, TrainConfig, dump
 from placecell.data import open_dataset
 from placecell.data.record import DataError, ProblemLog
 from placecell.evaluate import problem_summary
-from placecell.losses import build_loss
 from placecell.models import build_model, count_parameters
 from placecell.protocols import make_split
 from placecell.report import make_progress
 from placecell.runs import RunDir, atomic_write_bytes, atomic_write_text, create_run, find_run
 from placecell.training import checkpoint as ck
 from placecell.training import distributed
-from placecell.training.data import EpochSampler, TrainScans, make_loader, start_epoch
+from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
+from placecell.training.objectives import build_objective
 from placecell.training.optim import build_optimizer, build_scheduler
+from placecell.training.views import make_view
 
 VAL_METRIC = "recall@1/18m"  # the paper's headline number, mean over maps
 
@@ -109,17 +113,13 @@ class Trainer:
         if ckpt is not None:
             ck.check_compatible(ckpt_path, ckpt, cfg, classes)
 
-        scans = TrainScans(self.dataset, records, labels, cfg.augment, cfg.train.seed)
-        sampler = EpochSampler(len(scans), dist.world_size, dist.rank, cfg.train.seed)
-        self.steps = sampler.num_samples // cfg.train.batch_size
-        if self.steps == 0:
-            raise ConfigError("train.batch_size", f"{cfg.train.batch_size} is more than the {sampler.num_samples} "
-                              "training scans each process gets, so an epoch has no full batch",
-                              "lower train.batch_size or use a larger dataset")
-        self.loader = make_loader(scans, sampler, cfg.train.batch_size, cfg.train.workers, device.type == "cuda")
-        self.model = build_model(cfg.model, classes.num_classes, seed=cfg.train.seed).to(device)
-        neighbours = classes.neighbour_table(cfg.loss.neighbour_radius)  # once per run
-        self.loss_fn = build_loss(cfg.loss, cfg.model.head, neighbours).to(device)
+        self.objective = build_objective(cfg, classes).to(device)
+        scans = TrainScans(self.dataset, records, labels, make_view(cfg.model.resolved(), cfg.augment), cfg.train.seed)
+        batches = _make_batches(self.objective, scans, cfg, dist)
+        self.steps = batches.steps
+        self.loader = make_loader(scans, batches, cfg.train.workers, device.type == "cuda")
+        heads = classes.num_classes if self.objective.has_head else None
+        self.model = build_model(cfg.model, heads, seed=cfg.train.seed).to(device)
         self.optimizer = build_optimizer(self.model.parameters(), cfg.train)
         self.scheduler = build_scheduler(self.optimizer, cfg.train, self.steps)
         self.prog = Progress()
@@ -189,15 +189,14 @@ class Trainer:
         return seen, False
 
     def _step(self, batch: Any) -> tuple[float, float, int]:
-        x = batch.points.to(self.device, non_blocking=True)
-        y = batch.labels.to(self.device, non_blocking=True)
-        _, logits = self.net(x)
-        loss = self.loss_fn(logits, y)
+        bf16 = self.cfg.train.precision == "bf16"
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
+            out = self.objective.loss(self.net, batch.to(self.device))
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        out.loss.backward()
         self.optimizer.step()
         self.scheduler.step()
-        return float(loss.item()), float((logits.argmax(1) == y).sum().item()), len(y)
+        return float(out.loss.item()), out.correct, out.count
 
     def _end_epoch(self, epoch: int, seen: int, seconds: float) -> None:
         """Epoch statistics, validation when due, ``last.pt`` (and ``best.pt``), metrics files."""
@@ -258,9 +257,12 @@ class Trainer:
             "train_scans": n_train, "num_classes": self.classes.num_classes, "parameters": params,
             "epochs": cfg.train.epochs, "steps_per_epoch": self.steps, "batch_size": cfg.train.batch_size,
             "world_size": self.dist.world_size, "device": str(self.device), "listing_problems": listing,
-            "class_checksum": self.classes.checksum(),
+            "class_checksum": self.classes.checksum(), "objective": cfg.train.objective,
+            "encoder": cfg.model.encoder, "precision": cfg.train.precision,
+            "optimizer": {"kind": cfg.train.optimizer, "fused": bool(self.optimizer.defaults.get("fused"))},
         }
-        book.write(f"training {n_train} scans in {self.classes.num_classes} classes, {params:,} parameters, "
+        book.write(f"training {n_train} scans in {self.classes.num_classes} classes, {params:,} parameters "
+                   f"({cfg.model.encoder}, {cfg.train.objective}, {cfg.train.precision}), "
                    f"{self.steps} steps/epoch × {cfg.train.epochs} epochs on {self.device} × {self.dist.world_size}")
         if listing["count"]:
             book.write(f"{listing['count']} training scans skipped at listing: {listing['by_kind']}")
@@ -323,6 +325,20 @@ def _prepare_data(cfg: Config) -> tuple[Any, Any, list, np.ndarray, dict[str, An
                         "check the dataset (`placecell stats`) and data.protocol / data.holdout_map")
     listing = problem_summary(ProblemLog(skipped))
     return dataset, split, records, split.classes.class_ids(records), listing
+
+
+def _make_batches(objective: Any, scans: TrainScans, cfg: Config, dist: distributed.Dist) -> Any:
+    """The objective's batch sampler; refuses (naming train.batch_size) one that gives no batch."""
+    problem = ""
+    try:
+        batches = objective.batches(scans.positions, cfg.train.batch_size, dist.world_size, dist.rank, cfg.train.seed)
+    except ValueError as exc:
+        batches, problem = None, f": {exc}"
+    if batches is None or batches.steps == 0:
+        raise ConfigError("train.batch_size", f"{cfg.train.batch_size} is too large: the {len(scans)} training scans "
+                          f"give no full {objective.name} batch per process ({dist.world_size} processes){problem}",
+                          "lower train.batch_size (contrastive: or contrastive.scans_per_place) or use more data")
+    return batches
 
 
 def _open_run(cfg: Config, ckpt_path: Path | None, dist: distributed.Dist) -> RunDir:

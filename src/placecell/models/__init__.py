@@ -1,4 +1,4 @@
-"""Models: PointNet++ encoder, decoders and the place model built from a :class:`ModelConfig`.
+"""Models: PointNet++ or range-image encoder, decoders and the place model built from a :class:`ModelConfig`.
 
 Example::
 
@@ -7,16 +7,19 @@ Example::
     >>> emb, logits = model(torch.randn(2, 600, 5) * 10)
     >>> emb.shape, logits.shape
     (torch.Size([2, 256]), torch.Size([2, 10]))
+    >>> build_model(ModelConfig(preset="lite"), num_classes=None).head is None   # metric learning: no decoder
+    True
 """
 
 from __future__ import annotations
 
 import torch
 
-from placecell.models.config import PRESETS, ModelConfig, SetAbstractionConfig
+from placecell.models.config import PRESETS, ModelConfig, RangeImageConfig, SetAbstractionConfig
 from placecell.models.heads import LinearHead, NormalizedHead
 from placecell.models.place_model import PlaceModel
 from placecell.models.pointnet2 import PointNet2Encoder
+from placecell.models.range_image import RangeImageEncoder
 
 __all__ = [
     "PRESETS",
@@ -25,25 +28,44 @@ __all__ = [
     "NormalizedHead",
     "PlaceModel",
     "PointNet2Encoder",
+    "RangeImageConfig",
+    "RangeImageEncoder",
     "SetAbstractionConfig",
+    "build_encoder",
     "build_model",
     "count_parameters",
 ]
 
 
-def build_model(cfg: ModelConfig, num_classes: int, seed: int | None = None) -> PlaceModel:
-    """The model for ``num_classes`` classes; with ``seed`` the weights are reproducible and the
-    global torch RNG is left untouched."""
-    if num_classes < 1:
+def build_model(cfg: ModelConfig, num_classes: int | None, seed: int | None = None) -> PlaceModel:
+    """The model for ``num_classes`` classes (``None``: no decoder, for metric-learning objectives).
+
+    With ``seed`` the weights are reproducible and the global torch RNG is left untouched.
+    """
+    if num_classes is not None and num_classes < 1:
         raise ValueError(f"num_classes must be >= 1, got {num_classes}; the training split has no classes")
     cfg = cfg.resolved()
     with torch.random.fork_rng(devices=[]):
         if seed is not None:
             torch.manual_seed(seed)
-        encoder = PointNet2Encoder(cfg)
-        head_type = LinearHead if cfg.head == "linear" else NormalizedHead
-        head = head_type(encoder.out_dim, num_classes)
-    return PlaceModel(encoder, head, normalize=cfg.normalize)
+        encoder = build_encoder(cfg)
+        head = None
+        if num_classes is not None:
+            head_type = LinearHead if cfg.head == "linear" else NormalizedHead
+            head = head_type(encoder.out_dim, num_classes)
+    return PlaceModel(encoder, head, normalize=cfg.normalize, spec=cfg)
+
+
+def build_encoder(cfg: ModelConfig) -> torch.nn.Module:
+    """The backbone ``cfg.encoder`` names, returning un-normalised embeddings (PlaceModel normalises)."""
+    cfg = cfg.resolved()
+    if cfg.encoder == "pointnet2":
+        return PointNet2Encoder(cfg)
+    ri = cfg.range_image
+    return RangeImageEncoder(embedding_dim=int(cfg.embedding_dim or 0), normalize=False, height=ri.rows,
+                             channels=ri.channels, feature_dim=ri.feature_dim,
+                             transformer_layers=ri.transformer_layers, heads=ri.heads, pooling=ri.pooling,
+                             clusters=ri.clusters, range_scale=ri.range_scale)
 
 
 def count_parameters(module: torch.nn.Module) -> int:

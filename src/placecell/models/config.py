@@ -16,6 +16,12 @@ Why these numbers (paper preset):
   random point order are kept, a random subset); far away they hold few points (padded).
 * The group-all level's ``radius`` is only the scale that divides its coordinates (70 m, the
   sensor's range), so every level's MLP sees coordinates of order one.
+
+``encoder: range_image`` swaps the PointNet++ backbone for the OverlapTransformer-style
+:class:`~placecell.models.range_image.RangeImageEncoder` (settings in ``range_image``); the
+embedding size, normalisation and decoder stay as configured, so either encoder trains with
+either objective. The preset still gives the embedding size; ``levels``/``fc_widths``/``dropout``/
+``use_intensity`` are PointNet++ settings and do not apply to it.
 """
 
 from __future__ import annotations
@@ -78,12 +84,44 @@ PRESETS: dict[str, dict] = {
 }
 
 
+class RangeImageConfig(BaseModel):
+    """The range-image encoder: projection of the sweep (HDL-32E by default) and network widths."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    rows: int = Field(default=32, ge=1, description="image rows = beams (HDL-32E: 32)")
+    cols: int = Field(default=1056, ge=1, description="azimuth columns")
+    fov_up: float = Field(default=10.67, description="elevation of the top row, degrees")
+    fov_down: float = Field(default=-30.67, description="elevation of the bottom row, degrees")
+    channels: list[int] = Field(default_factory=lambda: [16, 32, 64, 128, 128], min_length=1,
+                                description="stride-2 conv blocks down the rows")
+    feature_dim: int = Field(default=256, ge=1, description="column feature width")
+    transformer_layers: int = Field(default=1, ge=0, description="column-mixing transformer layers")
+    heads: int = Field(default=4, ge=1, description="attention heads (must divide feature_dim)")
+    pooling: Literal["gem", "netvlad"] = "gem"
+    clusters: int = Field(default=16, ge=1, description="NetVLAD clusters")
+    range_scale: float = Field(default=80.0, gt=0, description="metres per unit of network input")
+
+    @model_validator(mode="after")
+    def _check(self) -> RangeImageConfig:
+        if self.fov_up <= self.fov_down:
+            raise ValueError(f"fov_up ({self.fov_up}) must be above fov_down ({self.fov_down})")
+        if self.feature_dim % self.heads:
+            raise ValueError(f"heads ({self.heads}) must divide feature_dim ({self.feature_dim})")
+        if min(self.channels) < 1:
+            raise ValueError(f"channels must be positive, got {self.channels}")
+        return self
+
+
 class ModelConfig(BaseModel):
     """Encoder, embedding and decoder settings; defaults are the paper's best model (512-d, L2 on)."""
 
     model_config = ConfigDict(extra="forbid")
 
     preset: Literal["paper", "lite"] = "paper"
+    encoder: Literal["pointnet2", "range_image"] = Field(
+        default="pointnet2", description="PointNet++ on points (paper) or a range-image CNN/transformer"
+    )
     embedding_dim: int | None = Field(default=None, ge=1, description="None: the preset's (512 / 256)")
     normalize: bool = Field(default=True, description="L2-normalise the embedding (paper's best)")
     use_intensity: bool = Field(default=False, description="feed column 3 (intensity) as a feature")
@@ -94,6 +132,7 @@ class ModelConfig(BaseModel):
     levels: list[SetAbstractionConfig] | None = Field(default=None, description="None: the preset's")
     fc_widths: list[int] | None = Field(default=None, description="FC layers before the embedding")
     dropout: float = Field(default=0.4, ge=0, lt=1, description="dropout after each FC layer")
+    range_image: RangeImageConfig = Field(default_factory=RangeImageConfig, description="encoder: range_image")
 
     @model_validator(mode="after")
     def _check(self) -> ModelConfig:
@@ -104,6 +143,8 @@ class ModelConfig(BaseModel):
                 raise ValueError("only the last set-abstraction level may group all points")
         if self.fc_widths is not None and any(w < 1 for w in self.fc_widths):
             raise ValueError(f"fc_widths must be positive, got {self.fc_widths}")
+        if self.encoder == "range_image" and self.use_intensity:
+            raise ValueError("use_intensity is a PointNet++ input feature; the range-image encoder sees ranges only")
         return self
 
     def resolved(self) -> ModelConfig:

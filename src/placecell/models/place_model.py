@@ -1,33 +1,43 @@
 """The place-recognition model: encoder → embedding (optionally L2-normalised) → decoder.
 
-Training uses ``forward`` (embedding and logits for the masked cross-entropy); retrieval uses
-``embed`` only, so the decoder, the bulk of the parameters (D × C), never leaves training.
+Training uses ``forward`` (embedding and, with a decoder, logits for the masked cross-entropy);
+retrieval uses ``embed`` only, so the decoder, the bulk of the parameters (D × C), never leaves
+training. A model trained by a metric-learning objective (triplet loss) has no decoder at all
+(``head=None``): its ``forward`` returns ``(emb, None)``.
+
+``spec`` is the resolved :class:`~placecell.models.config.ModelConfig` the model was built from
+(``None`` for hand-assembled models); the data pipeline reads it to give the encoder its input
+(points or range images, :mod:`placecell.training.views`).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 
 class PlaceModel(nn.Module):
-    """``embed(points) -> (B, D)`` and ``forward(points) -> (emb, logits)``."""
+    """``embed(inputs) -> (B, D)`` and ``forward(inputs) -> (emb, logits | None)``."""
 
-    def __init__(self, encoder: nn.Module, head: nn.Module, normalize: bool = True) -> None:
+    def __init__(self, encoder: nn.Module, head: nn.Module | None, normalize: bool = True,
+                 spec: Any = None) -> None:
         super().__init__()
         self.encoder = encoder
         self.head = head
         self.normalize = normalize
+        self.spec = spec
 
     @property
     def embedding_dim(self) -> int:
         return int(self.encoder.out_dim)
 
-    def embed(self, points: Tensor) -> Tensor:
-        """Embeddings (B, D) of scans (B, N, C); unit length when ``normalize``."""
-        emb = self.encoder(points)
+    def embed(self, inputs: Tensor) -> Tensor:
+        """Embeddings (B, D) of scans (points (B, N, C) or range images (B, 1, H, W)); unit length when ``normalize``."""
+        emb = self.encoder(inputs)
         return F.normalize(emb, dim=-1) if self.normalize else emb
 
-    def forward(self, points: Tensor) -> tuple[Tensor, Tensor]:
-        emb = self.embed(points)
-        return emb, self.head(emb)
+    def forward(self, inputs: Tensor) -> tuple[Tensor, Tensor | None]:
+        emb = self.embed(inputs)
+        return emb, (self.head(emb) if self.head is not None else None)

@@ -125,6 +125,7 @@ class RangeImageEncoder(nn.Module):
         if pooling not in ("gem", "netvlad"):
             raise ValueError(f"pooling must be 'gem' or 'netvlad', got {pooling!r}")
         self.height, self.normalize, self.range_scale = height, normalize, range_scale
+        self.out_dim = embedding_dim  # what PlaceModel reads as its embedding size
         blocks, c_in, h = [], 1, height
         for c_out in channels:
             blocks.append(_HeightBlock(c_in, c_out))

@@ -1,5 +1,8 @@
 """The parts of the training loop in :mod:`placecell.train`, one idea per module.
 
-``data`` (the scan dataset, sampler and workers), ``optim`` (optimiser and schedule),
-``checkpoint`` (save, load, refuse what does not fit), ``distributed`` (torchrun / DDP).
+``objectives`` (what a batch costs: masked cross-entropy or triplet loss, and which batches it
+wants), ``samplers`` (shuffled or place-grouped batches, resumable), ``views`` (a scan as its
+encoder's input: points or a range image), ``data`` (the scan dataset and workers), ``optim``
+(optimiser and schedule), ``checkpoint`` (save, load, refuse what does not fit),
+``distributed`` (torchrun / DDP), ``logbook`` (log, TensorBoard, metrics files).
 """

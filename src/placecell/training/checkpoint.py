@@ -89,7 +89,12 @@ def load_checkpoint(path: Path | str) -> tuple[Path, dict[str, Any]]:
 
 def check_compatible(path: Path, ckpt: dict[str, Any], cfg: Config, classes: ClassSpace) -> None:
     """Refuse to resume from a checkpoint of another model or another class set, saying which."""
-    old_model = config_from_dict(ckpt["config"], f"{path} (stored config)").model.resolved().model_dump(mode="json")
+    old_cfg = config_from_dict(ckpt["config"], f"{path} (stored config)")
+    if old_cfg.train.objective != cfg.train.objective:
+        raise CheckpointError(path, f"the checkpoint was trained with train.objective={old_cfg.train.objective}, "
+                              f"this run asks for {cfg.train.objective}",
+                              "resume with the run's own config (omit --config) or start a new run")
+    old_model = old_cfg.model.resolved().model_dump(mode="json")
     new_model = cfg.model.resolved().model_dump(mode="json")
     if old_model != new_model:
         keys = sorted(k for k in set(old_model) | set(new_model) if old_model.get(k) != new_model.get(k))
@@ -130,11 +135,12 @@ class Trained:
 def load_trained(path: Path | str, device: str | torch.device = "cpu") -> Trained:
     """The model of a checkpoint (or of a run folder's ``last.pt``), in eval mode on ``device``."""
     from placecell.models import build_model
+    from placecell.training.objectives import has_head
 
     path, ckpt = load_checkpoint(path)
     cfg = config_from_dict(ckpt["config"], f"{path} (stored config)")
     classes = ClassSpace.from_dict(ckpt["classes"])
-    model = build_model(cfg.model, classes.num_classes)
+    model = build_model(cfg.model, classes.num_classes if has_head(cfg) else None)
     load_state(model, ckpt["model"], path)
     model.to(device).eval()
     return Trained(model, cfg, classes, path, int(ckpt["epoch"]))

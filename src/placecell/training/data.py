@@ -1,9 +1,12 @@
-"""Training samples: load a scan, augment it in a DataLoader worker, label it with its class id.
+"""Training samples: load a scan, make its training view in a DataLoader worker, label it.
 
-Reproducibility does not depend on the number of workers or on where a run was resumed:
+A sample is the view (points or a range image, :mod:`placecell.training.views`), the class id of
+the scan's cell and its position ``(x, y, map id)`` (what metric-learning objectives mine
+positives and negatives from). Reproducibility does not depend on the number of workers or on
+where a run was resumed:
 
-* the order of an epoch is :class:`EpochSampler`'s permutation of ``(seed, epoch)`` (a
-  :class:`~torch.utils.data.DistributedSampler`, so ``torchrun`` ranks get disjoint shares);
+* the batches of an epoch are the batch sampler's for ``(seed, epoch)``
+  (:mod:`placecell.training.samplers`; ``torchrun`` ranks get disjoint shares);
 * the augmentation of sample ``i`` in epoch ``e`` draws from ``augment.sample_rng(seed, e, i)``;
 * :func:`worker_init` seeds each worker's global ``random`` / numpy / torch state from the
   loader's per-epoch generator, for any library code that uses them.
@@ -22,23 +25,25 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data import DataLoader
 
-from placecell.augment import AugmentConfig, collate, sample_rng, train_view
+from placecell.augment import collate, sample_rng
 from placecell.data.record import DataError, ScanError, ScanRecord
+from placecell.training.samplers import EpochBatches
+from placecell.training.views import ScanView
 
 Failure = tuple[str, str, str]  # (token, path, problem)
 
 
 class TrainScans(torch.utils.data.Dataset):
-    """Item ``i``: a training view of scan ``records[i]``, its class id, and any load failures."""
+    """Item ``i``: a training view of scan ``records[i]``, its class id, its position, and any load failures."""
 
     def __init__(
         self,
         dataset: Any,
         records: Sequence[ScanRecord],
         labels: np.ndarray,
-        augment: AugmentConfig,
+        view: ScanView,
         seed: int,
     ) -> None:
         if len(records) != len(labels):
@@ -48,14 +53,15 @@ class TrainScans(torch.utils.data.Dataset):
         self.dataset = dataset
         self.records = list(records)
         self.labels = np.asarray(labels, dtype=np.int64)
-        self.augment = augment
+        self.positions = positions(self.records)
+        self.view = view
         self.seed = seed
         self.epoch = 0  # set by the training loop before each epoch; workers get a copy
 
     def __len__(self) -> int:
         return len(self.records)
 
-    def __getitem__(self, i: int) -> tuple[np.ndarray, int, list[Failure]]:
+    def __getitem__(self, i: int) -> tuple[np.ndarray, int, np.ndarray, list[Failure]]:
         failures: list[Failure] = []
         for j in range(len(self.records)):  # i, then the scans after it, wrapping around
             k = (i + j) % len(self.records)
@@ -65,8 +71,8 @@ class TrainScans(torch.utils.data.Dataset):
             except ScanError as exc:
                 failures.append((rec.token, str(rec.path), exc.problem))
                 continue
-            view = train_view(points, self.augment, sample_rng(self.seed, self.epoch, i))
-            return view, int(self.labels[k]), failures
+            view = self.view.train(points, sample_rng(self.seed, self.epoch, i))
+            return view, int(self.labels[k]), self.positions[k], failures
         raise DataError(
             self.records[i].path.parent,
             f"none of the {len(self.records)} training scans could be loaded (first: {failures[0][2]})",
@@ -74,40 +80,37 @@ class TrainScans(torch.utils.data.Dataset):
         )
 
 
+def positions(records: Sequence[ScanRecord]) -> np.ndarray:
+    """(N, 3) float64 ``x, y, map id`` of records, map ids being the rank of the map name (0-based)."""
+    names = {m: i for i, m in enumerate(sorted({r.map_name for r in records}))}
+    return np.array([[r.x, r.y, names[r.map_name]] for r in records], dtype=np.float64).reshape(-1, 3)
+
+
 @dataclass
 class Batch:
-    """A collated batch plus the scans that failed to load while it was drawn."""
+    """A collated batch (inputs, class ids, positions ``x, y, map id``) plus the scans that failed to load."""
 
     points: torch.Tensor
     labels: torch.Tensor
+    positions: torch.Tensor
     failures: list[Failure]
 
     def pin_memory(self) -> Batch:
-        return Batch(self.points.pin_memory(), self.labels.pin_memory(), self.failures)
+        return Batch(self.points.pin_memory(), self.labels.pin_memory(), self.positions.pin_memory(), self.failures)
 
-
-def collate_batch(items: list[tuple[np.ndarray, int, list[Failure]]]) -> Batch:
-    """:func:`placecell.augment.collate` of the samples, failures concatenated."""
-    points, labels = collate([(p, y) for p, y, _ in items])
-    return Batch(points, labels, [f for _, _, fs in items for f in fs])
-
-
-class EpochSampler(DistributedSampler):
-    """This rank's share of the ``(seed, epoch)`` permutation, optionally skipping its first items.
-
-    ``skip`` (a multiple of the batch size) resumes a run mid-epoch on exactly the batches it had
-    not yet seen.
-    """
-
-    def __init__(self, n: int, world_size: int, rank: int, seed: int) -> None:
-        super().__init__(range(n), num_replicas=world_size, rank=rank, shuffle=True, seed=seed, drop_last=True)
-        self.skip = 0
-
-    def __iter__(self):
-        return iter(list(super().__iter__())[self.skip :])
+    def to(self, device: torch.device) -> Batch:
+        return Batch(self.points.to(device, non_blocking=True), self.labels.to(device, non_blocking=True),
+                     self.positions.to(device, non_blocking=True), self.failures)
 
     def __len__(self) -> int:
-        return super().__len__() - self.skip
+        return len(self.labels)
+
+
+def collate_batch(items: list[tuple[np.ndarray, int, np.ndarray, list[Failure]]]) -> Batch:
+    """:func:`placecell.augment.collate` of the samples, positions stacked, failures concatenated."""
+    points, labels = collate([(p, y) for p, y, _, _ in items])
+    where = torch.from_numpy(np.stack([xy for _, _, xy, _ in items]))
+    return Batch(points, labels, where, [f for *_, fs in items for f in fs])
 
 
 def worker_init(worker_id: int) -> None:
@@ -117,29 +120,23 @@ def worker_init(worker_id: int) -> None:
     np.random.seed(seed)
 
 
-def make_loader(
-    scans: TrainScans, sampler: EpochSampler, batch_size: int, workers: int, pin_memory: bool
-) -> DataLoader:
-    """The training loader; call :func:`start_epoch` before iterating it each epoch."""
+def make_loader(scans: TrainScans, batches: EpochBatches, workers: int, pin_memory: bool) -> DataLoader:
+    """The training loader over ``batches``; call :func:`start_epoch` before iterating it each epoch."""
     return DataLoader(
         scans,
-        batch_size=batch_size,
-        sampler=sampler,
+        batch_sampler=batches,
         num_workers=workers,
         collate_fn=collate_batch,
         worker_init_fn=worker_init,
         generator=torch.Generator(),
-        drop_last=True,
         pin_memory=pin_memory,
         persistent_workers=False,  # fresh workers per epoch carry the epoch number in their copy
     )
 
 
 def start_epoch(loader: DataLoader, epoch: int, skip_batches: int = 0) -> None:
-    """Point the sampler, the dataset and the worker seeds at ``epoch`` (and skip resumed batches)."""
-    sampler: EpochSampler = loader.sampler  # type: ignore[assignment]
-    sampler.set_epoch(epoch)
-    sampler.skip = skip_batches * int(loader.batch_size or 1)
+    """Point the batch sampler, the dataset and the worker seeds at ``epoch`` (and skip resumed batches)."""
+    batches: EpochBatches = loader.batch_sampler  # type: ignore[assignment]
+    batches.set_epoch(epoch, skip_batches)
     loader.dataset.epoch = epoch  # type: ignore[attr-defined]
-    loader.generator.manual_seed(sampler.seed * 1_000_003 + epoch)  # type: ignore[union-attr]
-
+    loader.generator.manual_seed(batches.seed * 1_000_003 + epoch)  # type: ignore[union-attr]

@@ -15,12 +15,24 @@ from placecell.config import TrainConfig
 
 
 def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
-    """Adam, AdamW or SGD (with momentum) at ``cfg.lr`` and ``cfg.weight_decay``."""
-    if cfg.optimizer == "adam":
-        return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    if cfg.optimizer == "adamw":
-        return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    """Adam, AdamW or SGD (with momentum) at ``cfg.lr`` and ``cfg.weight_decay``.
+
+    Adam / AdamW take torch's fused kernel (one kernel for every parameter's update, CPU and
+    CUDA) when ``cfg.fused`` and every parameter is a floating-point tensor on a device that has
+    it; otherwise the default (for-each) implementation. Both are deterministic on CPU.
+    """
+    params = list(params)
+    if cfg.optimizer in ("adam", "adamw"):
+        kind = torch.optim.Adam if cfg.optimizer == "adam" else torch.optim.AdamW
+        return kind(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused_supported(params) and cfg.fused)
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+def fused_supported(params: list) -> bool:
+    """Whether the fused Adam kernel takes these parameters (floating point, on CPU or CUDA)."""
+    tensors = [p["params"] if isinstance(p, dict) else [p] for p in params]
+    flat = [t for group in tensors for t in group]
+    return bool(flat) and all(t.is_floating_point() and t.device.type in ("cpu", "cuda") for t in flat)
 
 
 class LRFactor:
