@@ -27,8 +27,14 @@ from rich.text import Text
 
 T = TypeVar("T")
 
-console = Console()  # results (stdout)
-err_console = Console(stderr=True)  # progress and messages (stderr)
+def _console(stderr: bool = False) -> Console:
+    """A console; when output is not a terminal (CI logs, files) tables get 160 columns, not 80."""
+    c = Console(stderr=stderr)
+    return c if c.is_terminal or "COLUMNS" in os.environ else Console(stderr=stderr, width=160)
+
+
+console = _console()  # results (stdout)
+err_console = _console(stderr=True)  # progress and messages (stderr)
 
 
 def quiet() -> bool:
