@@ -43,7 +43,6 @@ from placecell.data.record import DataError, ProblemLog, ScanError, ScanRecord
 
 POINTS_DIR, LOCATIONS_CSV = "pointcloud_20m", "pointcloud_locations_20m.csv"
 TRAIN_POINTS_DIR, TRAIN_LOCATIONS_CSV = "pointcloud_20m_10overlap", "pointcloud_locations_20m_10overlap.csv"
-POINT_BYTES = 24  # float64 × 3
 COLUMNS = ("timestamp", "northing", "easting")
 TEST_REGIONS: tuple[tuple[float, float], ...] = (
     (5735712.768124, 620084.402381), (5735611.299219, 620540.270327),
@@ -59,7 +58,6 @@ RECALL_N = 25
 
 _HINT = ("PointNetVLAD's CSVs have the header 'timestamp,northing,easting' and one row per submap: "
          "restore the file from the benchmark_datasets download")
-_RESTORE = "restore it from the benchmark_datasets download (re-extract the archive)"
 
 
 def oxford_folder(root: Path) -> Path:
@@ -82,51 +80,13 @@ def detect(root: Path) -> bool:
 
 
 def check_file(path: Path, min_points: int = points.MIN_POINTS) -> ScanError | None:
-    """Listing-time check with one ``os.stat``: missing, empty, not whole float64 triples, too few points."""
-    try:
-        size = os.stat(path).st_size
-    except FileNotFoundError:
-        return _missing(path)
-    except OSError as exc:
-        return ScanError(path, f"unreadable file: {exc.strerror}", "check the file's permissions")
-    return _size_problem(path, size, min_points)
-
-
-def _missing(path: Path) -> ScanError:
-    return ScanError(path, "missing file", f"the locations CSV names this submap but it does not exist: {_RESTORE}")
-
-
-def _size_problem(path: Path, size: int, min_points: int) -> ScanError | None:
-    if size == 0:
-        return ScanError(path, "empty file: 0 bytes", f"the submap holds no points: {_RESTORE}")
-    if size % POINT_BYTES:
-        return ScanError(path, f"truncated: {size} bytes is not a multiple of {POINT_BYTES} (float64 × 3 per point)",
-                         f"the file was cut short or is not a PointNetVLAD submap: {_RESTORE}")
-    if size // POINT_BYTES < min_points:
-        return ScanError(path, f"too few points: {size // POINT_BYTES} < {min_points}",
-                         "PointNetVLAD submaps hold 4,096 points: re-extract it or leave it out")
-    return None
+    """Listing-time check of one submap (one ``os.stat``), shared with every raw format."""
+    return points.check_file(path, "oxford", min_points)
 
 
 def load(path: Path, min_points: int = points.MIN_POINTS) -> np.ndarray:
     """One submap → (N, 5) float32 x, y, z (normalised units), intensity 0, ring −1; raises ScanError."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            problem = _size_problem(path, os.fstat(f.fileno()).st_size, min_points)
-            if problem is not None:
-                raise problem
-            xyz = np.fromfile(f, dtype="<f8").reshape(-1, 3)
-    except FileNotFoundError:
-        raise _missing(path) from None
-    except IsADirectoryError:
-        raise ScanError(path, "not a file but a folder", "point the listing at the submap file itself") from None
-    except PermissionError as exc:
-        raise ScanError(path, f"unreadable file: {exc.strerror}", "check the file's permissions") from None
-    out = np.zeros((len(xyz), 5), dtype=np.float32)
-    out[:, :3] = xyz
-    out[:, 4] = -1.0
-    return points._validate(out, path, min_points, drop_nonfinite=False)
+    return points.load_points(Path(path), "oxford", min_points)
 
 
 def _read_locations(csv_path: Path) -> list[tuple[int, float, float]]:
