@@ -11,14 +11,10 @@ import sys
 from placecell.cli.app import app
 from placecell.data.record import DataError
 
-COMMAND_MODULES = ["simulate", "stats", "train", "evaluate", "index", "localize", "serve", "bench", "demo", "dump_config"]
+COMMAND_MODULES = ["simulate", "stats", "train", "dump_config", "evaluate", "index", "localize", "bench", "demo"]
 
 for _name in COMMAND_MODULES:
-    try:
-        importlib.import_module(f"placecell.cli.{_name}")
-    except ModuleNotFoundError as exc:  # a command not written yet
-        if exc.name != f"placecell.cli.{_name}":
-            raise
+    importlib.import_module(f"placecell.cli.{_name}")
 
 
 def main() -> None:
