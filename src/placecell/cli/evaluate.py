@@ -1,4 +1,4 @@
-"""``placecell evaluate``: Recall@K tables, retrievals.csv, metrics and plots for a trained run."""
+"""``placecell evaluate``: Recall@K tables, retrievals.csv, metrics and plots for a trained run or Scan Context."""
 
 from __future__ import annotations
 
@@ -16,44 +16,26 @@ class IndexKind(str, Enum):
     ivfpq = "ivfpq"
 
 
-@app.command(
-    epilog="Examples:  placecell evaluate --run runs/latest  |  "
-    "placecell evaluate --checkpoint runs/latest/checkpoints/best.pt --out results/best  |  "
-    "placecell evaluate --run runs/latest --dataroot worlds/small/nuscenes --json"
-)
-def evaluate(
-    run: Path | None = typer.Option(None, "--run", help="Run folder (its checkpoints/best.pt, else last.pt)."),
-    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="A checkpoint file (.pt)."),
-    dataroot: Path | None = typer.Option(None, "--dataroot", help="Dataset root; default: the run's data.dataroot."),
-    out: Path | None = typer.Option(None, "--out", help="Output folder; default: <run>/eval-<checkpoint>/."),
-    kind: IndexKind = typer.Option(IndexKind.exact, "--kind", help="FAISS index: exact, hnsw or ivfpq."),
-    device: str = typer.Option("cpu", help="Torch device for embedding (cpu, cuda)."),
-    workers: int = typer.Option(0, min=0, help="DataLoader workers that load and decimate scans."),
-    allow_other_data: bool = typer.Option(False, "--allow-other-data",
-                                          help="Evaluate on data whose class set differs (out of domain)."),
-    json_out: bool = typer.Option(False, "--json", help="Print metrics.json on stdout instead of tables."),
-) -> None:
-    """Recall@1/5/10/1 % at 2-25 m per map and mean, chance level and F1max of a trained run.
+class Method(str, Enum):
+    model = "model"
+    scan_context = "scan-context"
 
-    Embeds the database and the val / test queries, searches each query in its own map's index
-    and writes metrics.json, metrics.md, retrievals.csv and plots/.
-    """
-    import json
 
-    from placecell.evaluate import evaluate_checkpoint
+class Protocol(str, Enum):
+    paper = "paper"
+    lcpr = "lcpr"
+
+
+class SplitUnit(str, Enum):
+    keyframe = "keyframe"
+    scene = "scene"
+
+
+def print_result(result: dict) -> None:
+    """The console view of an evaluation (a model's or a baseline's): one Recall@1 table per query set."""
     from placecell.report import info, print_table
     from placecell.summary import table_rows
 
-    if (run is None) == (checkpoint is None):
-        raise typer.BadParameter("pass exactly one of --run RUN or --checkpoint CKPT")
-    if checkpoint is None:
-        best = run / "checkpoints" / "best.pt"
-        checkpoint = best if best.is_file() else run
-    result = evaluate_checkpoint(checkpoint, dataroot=dataroot, out_dir=out, device=device, workers=workers,
-                                 index_kind=kind.value, allow_other_data=allow_other_data)
-    if json_out:
-        typer.echo(json.dumps(result))
-        return
     for qset in result["metrics"]["sets"]:
         columns, rows = table_rows(result, qset)
         print_table(f"{qset} queries: Recall@1 ({result['metrics']['distance']} distance)", columns, rows,
@@ -62,3 +44,80 @@ def evaluate(
         info(f"{result['problems']['count']} scans could not be loaded: {result['problems']['by_kind']} "
              "(listed in metrics.json)")
     info(f"wrote {result['files']['metrics_md']}, metrics.json, retrievals.csv and plots/ in {result['out_dir']}")
+
+
+def _scan_context(dataroot: Path, protocol: str, split_unit: str, cell_size: float, out: Path | None,
+                  workers: int) -> dict:
+    """Scan Context on ``dataroot`` split by ``protocol``, with the default eval settings (no checkpoint)."""
+    from datetime import datetime
+
+    from placecell.baselines.evaluate_sc import evaluate_scan_context
+    from placecell.config import Config
+    from placecell.data import open_dataset
+    from placecell.protocols import make_split
+
+    dataset = open_dataset(dataroot)
+    split = make_split(dataset.records, protocol, cell_size, split_unit)
+    out_dir = out if out is not None else Path("runs") / f"scan-context-{datetime.now():%Y%m%d-%H%M%S}"
+    return evaluate_scan_context(dataset, split, Config().eval, out_dir, workers=workers)
+
+
+@app.command(
+    epilog="Examples:  placecell evaluate --run runs/latest  |  "
+    "placecell evaluate --checkpoint runs/latest/checkpoints/best.pt --out results/best  |  "
+    "placecell evaluate --run runs/latest --dataroot worlds/small/nuscenes --json  |  "
+    "placecell evaluate --method scan-context --dataroot worlds/small/nuscenes --protocol lcpr --out results/sc"
+)
+def evaluate(
+    method: Method = typer.Option(Method.model, "--method",
+                                  help="model: a trained run; scan-context: the Scan Context baseline (no checkpoint)."),
+    run: Path | None = typer.Option(None, "--run", help="Run folder (its checkpoints/best.pt, else last.pt)."),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="A checkpoint file (.pt)."),
+    dataroot: Path | None = typer.Option(None, "--dataroot",
+                                         help="Dataset root; model default: the run's data.dataroot; "
+                                              "required for scan-context."),
+    protocol: Protocol = typer.Option(Protocol.paper, "--protocol", help="scan-context: split protocol."),
+    split_unit: SplitUnit = typer.Option(SplitUnit.keyframe, "--split-unit",
+                                         help="scan-context: split by keyframe (paper) or whole scenes."),
+    cell_size: float = typer.Option(1.0, "--cell-size",
+                                    help="scan-context: class cell size, metres."),
+    out: Path | None = typer.Option(None, "--out", help="Output folder; default: <run>/eval-<checkpoint>/, "
+                                                        "for scan-context runs/scan-context-<YYYYmmdd-HHMMSS>/."),
+    kind: IndexKind = typer.Option(IndexKind.exact, "--kind", help="model: FAISS index, exact, hnsw or ivfpq."),
+    device: str = typer.Option("cpu", help="model: torch device for embedding (cpu, cuda)."),
+    workers: int = typer.Option(0, min=0, help="DataLoader workers that load (and decimate) scans."),
+    allow_other_data: bool = typer.Option(False, "--allow-other-data",
+                                          help="model: evaluate on data whose class set differs (out of domain)."),
+    json_out: bool = typer.Option(False, "--json", help="Print metrics.json on stdout instead of tables."),
+) -> None:
+    """Recall@1/5/10/1 % at 2-25 m per map and mean, chance level and F1max of a trained run or Scan Context.
+
+    Encodes the database and the val / test queries, searches each query in its own map's index
+    and writes metrics.json, metrics.md, retrievals.csv and plots/.
+    """
+    import json
+
+    from placecell.evaluate import evaluate_checkpoint
+
+    if method is Method.scan_context:
+        if run is not None or checkpoint is not None:
+            raise typer.BadParameter("--method scan-context takes no --run or --checkpoint (it has no trained "
+                                     "model); drop them, or use --method model")
+        if dataroot is None:
+            raise typer.BadParameter("--method scan-context needs --dataroot DIR (the dataset to evaluate on)")
+        if not cell_size > 0:
+            raise typer.BadParameter(f"--cell-size must be positive metres, got {cell_size}")
+        result = _scan_context(dataroot, protocol.value, split_unit.value, cell_size, out, workers)
+    else:
+        if (run is None) == (checkpoint is None):
+            raise typer.BadParameter("--method model needs exactly one of --run RUN or --checkpoint CKPT "
+                                     "(or use --method scan-context --dataroot DIR for the baseline)")
+        if checkpoint is None:
+            best = run / "checkpoints" / "best.pt"
+            checkpoint = best if best.is_file() else run
+        result = evaluate_checkpoint(checkpoint, dataroot=dataroot, out_dir=out, device=device, workers=workers,
+                                     index_kind=kind.value, allow_other_data=allow_other_data)
+    if json_out:
+        typer.echo(json.dumps(result))
+        return
+    print_result(result)
