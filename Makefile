@@ -30,5 +30,16 @@ test: venv devkit
 test-slow: venv devkit
 	PLACECELL_DEVKIT_PYTHON=$(abspath $(DEVKIT_VENV))/bin/python $(PY) -m pytest -q -m slow
 
+# The speed benchmarks of BENCHMARKS.md (minutes each; the quality runs are `placecell bench ...`).
+bench: venv
+	OMP_NUM_THREADS=1 $(PY) bench/bench_sensor.py --sweeps 200
+	$(PY) bench/bench_sim.py --profiles tiny,small
+	OMP_NUM_THREADS=1 $(PY) bench/bench_reader.py --load 1000
+	OMP_NUM_THREADS=2 $(PY) bench/bench_model.py
+	$(PY) bench/bench_train.py
+	OMP_NUM_THREADS=2 $(PY) bench/bench_query.py
+	OMP_NUM_THREADS=1 $(PY) bench/bench_labels.py --classes 1000000 --records 200000
+	$(PY) bench/scale/bench_head.py
+
 clean:
 	rm -rf $(VENV) $(DEVKIT_VENV) build *.egg-info
