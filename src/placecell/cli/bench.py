@@ -51,7 +51,13 @@ def sweep(
     from placecell.config import load_config
     from placecell.report import info, print_table
     from placecell.studies import provenance
-    from placecell.studies.sweep import parse_ints, parse_switches, plan, run_sweep, table
+    from placecell.studies.sweep import (
+        parse_ints,
+        parse_switches,
+        plan,
+        run_sweep,
+        table,
+    )
     from placecell.summary import PERCENT_KEY, PERCENT_LABEL
 
     base_seed = load_config(config, overrides or []).train.seed

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from placecell.cli.app import app
+from placecell.cli.options import SplitUnit
 
 
 class IndexKind(str, Enum):
@@ -24,11 +25,6 @@ class Method(str, Enum):
 class Protocol(str, Enum):
     paper = "paper"
     lcpr = "lcpr"
-
-
-class SplitUnit(str, Enum):
-    keyframe = "keyframe"
-    scene = "scene"
 
 
 def print_result(result: dict) -> None:

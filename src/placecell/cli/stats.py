@@ -9,17 +9,13 @@ from typing import Any
 import typer
 
 from placecell.cli.app import app
+from placecell.cli.options import SplitUnit
 
 
 class ProtocolName(str, Enum):
     paper = "paper"
     lcpr = "lcpr"
     holdout = "holdout"
-
-
-class SplitUnit(str, Enum):
-    keyframe = "keyframe"
-    scene = "scene"
 
 
 @app.command(
