@@ -37,6 +37,7 @@ from placecell.losses import MaskedCrossEntropy  # noqa: E402
 from placecell.models import ModelConfig, build_model, count_parameters  # noqa: E402
 from placecell.models.sampling import ball_query, farthest_point_sample, index_points  # noqa: E402
 from placecell.report import print_table, track  # noqa: E402
+from placecell.runs import atomic_write_text
 
 NUM_CLASSES = 17061
 GOALS = {  # samples/s on 2 threads, ms per query
@@ -262,9 +263,7 @@ def main() -> None:
     )
     blob = json.dumps({"bench": "model", "device": device, "threads": args.threads, "cases": results})
     if args.out:
-        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp.write_text(blob + "\n")
-        os.replace(tmp, args.out)
+        atomic_write_text(args.out, blob + "\n")
     print(blob)
 
 

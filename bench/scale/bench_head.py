@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from statistics import median
 
+from placecell.runs import atomic_write_text
+
 DIM, BATCH, PAPER_CLASSES = 512, 64, 17061
 ADAM_BYTES = DIM * 4 * 3 + 4 + 12  # weights, 2 moments, int32 step, bias column (w, m, v)
 
@@ -224,9 +226,7 @@ def main() -> None:
                   p["dense_adam_gib_per_gpu_if_model_parallel"]] for p in summary["memory_plan_8_gpus_rate_0.1"]])
     line = json.dumps(summary)
     if args.out:
-        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp.write_text(line + "\n")
-        os.replace(tmp, args.out)
+        atomic_write_text(args.out, line + "\n")
     print(line)
 
 
