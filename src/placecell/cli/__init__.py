@@ -11,7 +11,7 @@ import sys
 from placecell.cli.app import app
 from placecell.data.record import DataError
 
-COMMAND_MODULES = ["simulate", "stats", "train", "dump_config", "evaluate", "index", "localize", "bench", "demo"]
+COMMAND_MODULES = ["simulate", "stats", "train", "dump_config", "evaluate", "index", "localize", "bench", "bench_compare", "bench_holdout", "bench_cells", "bench_oxford", "demo"]
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"placecell.cli.{_name}")

@@ -1,0 +1,1 @@
+"""`placecell bench cells` (being written)."""

@@ -1,0 +1,1 @@
+"""`placecell bench compare` (being written)."""

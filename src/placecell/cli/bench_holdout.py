@@ -1,0 +1,1 @@
+"""`placecell bench holdout` (being written)."""
