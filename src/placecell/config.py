@@ -83,6 +83,19 @@ class TrainConfig(_Section):
     )
     precision: Literal["fp32", "bf16"] = Field("fp32", description="bf16: autocast the model's forward pass")
     fused: bool = Field(True, description="adam/adamw: torch's fused kernel where the device has one")
+    head: Literal["full", "sampled"] = Field(
+        "full", description="classification: the dense decoder in the model (full) or a Partial FC head whose "
+        "class rows are sharded over the torchrun ranks, sampled per step and updated lazily (sampled)")
+    sample_rate: float = Field(0.1, gt=0, le=1, description="head=sampled: fraction of each shard's negative "
+                               "rows sampled per step (the batch's positives are always in)")
+    hard_negatives: bool = Field(False, description="head=sampled: always sample the ring of cells just outside "
+                                 "the mask radius (loss.neighbour_radius + 1)")
+    extra_classes: int = Field(0, ge=0, description="head=sampled, scale tests only: pad the head with this many "
+                               "synthetic distractor cells on a virtual map without scans (no evaluation sees them)")
+    snapshot_every: int | None = Field(None, ge=1, description="every N steps and at the end write "
+                                       "checkpoints/step-<NNNNNNN>.pt and a line of snapshots.jsonl")
+    max_minutes: float | None = Field(None, gt=0, description="stop when the training loop's own time (steps and "
+                                      "data, not validation; carried through resumes) reaches this many minutes")
 
 
 class EvalConfig(_Section):
@@ -116,9 +129,15 @@ class Config(_Section):
     run: RunConfig = Field(default_factory=RunConfig)
 
     @model_validator(mode="after")
-    def _contrastive_fits(self) -> Config:
+    def _sections_fit(self) -> Config:
+        if self.train.head == "full" and self.train.extra_classes:
+            raise ValueError(f"train.extra_classes={self.train.extra_classes} pads the sampled head only; "
+                             "set train.head=sampled (or train.extra_classes=0)")
         if self.train.objective != "contrastive":
             return self
+        if self.train.head == "sampled":
+            raise ValueError("train.head=sampled is a class head, which train.objective=contrastive does not have; "
+                             "use train.objective=classification or train.head=full")
         k = self.contrastive.scans_per_place
         if self.train.batch_size % k:
             raise ValueError(f"train.batch_size ({self.train.batch_size}) must be a multiple of "

@@ -5,10 +5,14 @@ class space φ built from them, and runs epochs of augmented batches through the
 run's objective (:mod:`placecell.training.objectives`: the paper's masked cross-entropy, or a
 triplet loss on the same encoder — the objective picks the batches and computes the loss; the
 loop is the same). ``train.precision=bf16`` runs the forward pass under bfloat16 autocast (the
-loss in float32). Every epoch it writes ``last.pt``; every
+loss in float32). ``train.head=sampled`` moves the class rows out of the model into a sharded,
+sampled Partial FC head with its own row optimiser (:mod:`placecell.training.sampled_head`).
+``train.snapshot_every`` writes step snapshots and ``train.max_minutes`` stops on a budget of
+training-loop time (:mod:`placecell.training.snapshots`). Every epoch it writes ``last.pt``; every
 ``val_every`` epochs it measures validation Recall@1 (18 m, mean over maps) through
 :func:`placecell.evaluate.quick_recall` and keeps the best as ``best.pt``. A run resumes from
-any of its checkpoints to the same weights an uninterrupted run reaches (CPU, same config).
+any of its checkpoints to the same weights an uninterrupted run reaches (CPU, same config; with a
+sampled head from ``last.pt``, beside which its shards are kept).
 
 Under ``torchrun`` each process trains on its share of every epoch (DDP); only rank 0 writes.
 
@@ -33,20 +37,19 @@ from typing import Any
 import numpy as np
 import torch
 
-from placecell.config import Config, ConfigError, TrainConfig, dump
-from placecell.data import open_dataset
-from placecell.data.record import DataError, ProblemLog
-from placecell.evaluate import problem_summary
+from placecell.config import Config, TrainConfig
 from placecell.models import build_model, count_parameters
-from placecell.protocols import make_split
 from placecell.report import make_progress
-from placecell.runs import RunDir, atomic_write_bytes, atomic_write_text, create_run, find_run
+from placecell.runs import atomic_write_bytes
 from placecell.training import checkpoint as ck
 from placecell.training import distributed
 from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
-from placecell.training.objectives import build_objective
+from placecell.training.objectives import build_objective, has_head
 from placecell.training.optim import build_optimizer, build_scheduler
+from placecell.training.sampled_head import RowTraining
+from placecell.training.setup import make_batches, open_run, prepare_data
+from placecell.training.snapshots import Clock, last_snapshot_step, record_snapshot, snapshot_path
 from placecell.training.views import make_view
 
 VAL_METRIC = "recall@1/18m"  # the paper's headline number, mean over maps
@@ -61,6 +64,7 @@ class Progress:
     step: int = 0  # global optimiser steps
     running: dict[str, float] = field(default_factory=lambda: {"loss": 0.0, "correct": 0.0, "count": 0.0})
     best: dict[str, Any] = field(default_factory=dict)
+    train_seconds: float = 0.0  # training-loop time so far (steps and data), across resumes
 
 
 def train(cfg: Config, resume: Path | str | None = None) -> Path:
@@ -107,44 +111,47 @@ class Trainer:
     def __init__(self, cfg: Config, resume: Path | str | None, dist: distributed.Dist, device: torch.device) -> None:
         self.cfg, self.dist, self.device = cfg, dist, device
         seed_everything(cfg.train)
-        self.dataset, self.split, records, labels, listing = _prepare_data(cfg)
-        classes = self.classes = self.split.classes
+        self.dataset, self.split, records, labels, listing = prepare_data(cfg)
+        classes = self.classes = self.split.classes  # the real classes: what checkpoints store, evaluation checks
         ckpt_path, ckpt = ck.load_checkpoint(resume) if resume is not None else (None, None)
         if ckpt is not None:
             ck.check_compatible(ckpt_path, ckpt, cfg, classes)
 
-        self.objective = build_objective(cfg, classes).to(device)
+        heads = classes.num_classes if has_head(cfg) else None
+        self.model = build_model(cfg.model, heads, seed=cfg.train.seed).to(device)
+        self.objective = build_objective(cfg, classes, self.model.embedding_dim).to(device)
         scans = TrainScans(self.dataset, records, labels, make_view(cfg.model.resolved(), cfg.augment), cfg.train.seed)
-        batches = _make_batches(self.objective, scans, cfg, dist)
+        batches = make_batches(self.objective, scans, cfg, dist)
         self.steps = batches.steps
         self.loader = make_loader(scans, batches, cfg.train.workers, device.type == "cuda")
-        heads = classes.num_classes if self.objective.has_head else None
-        self.model = build_model(cfg.model, heads, seed=cfg.train.seed).to(device)
         self.optimizer = build_optimizer(self.model.parameters(), cfg.train)
         self.scheduler = build_scheduler(self.optimizer, cfg.train, self.steps)
+        sampled = cfg.train.head == "sampled"
+        self.rows = RowTraining(self.objective.head, cfg.train, self.steps) if sampled else None
         self.prog = Progress()
         if ckpt is not None:
             self._restore(ckpt_path, ckpt)
+        self.clock = Clock(self.prog.train_seconds)
         self.net = self.model
         if dist.enabled:
             ids = [device.index] if device.type == "cuda" else None
             self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
-        self.run_dir = _open_run(cfg, ckpt_path, dist)
+        self.run_dir = open_run(cfg, ckpt_path, dist)
+        self._snapped_at = dist.broadcast(last_snapshot_step(self.run_dir.root) if dist.is_main else None)
         self.book = Logbook(self.run_dir) if dist.is_main else None
         if self.book is not None:
             self._open_book(ckpt_path, ckpt, len(records), listing)
 
     def run(self) -> Path:
-        """Train until ``train.epochs`` (or ``train.max_steps``); returns the run folder."""
+        """Train until ``train.epochs`` (or ``train.max_steps`` / ``max_minutes``); returns the run folder."""
         status = "finished"
-        max_steps = self.cfg.train.max_steps
-        if max_steps and self.prog.step >= max_steps:
-            return self._finish(f"stopped at train.max_steps={max_steps}")
+        stopped = self._stop_reason()
+        if stopped:
+            return self._finish(stopped)
         for epoch in range(self.prog.epoch, self.cfg.train.epochs):
             t0 = time.perf_counter()
             seen, stopped = self._epoch(epoch)
-            if stopped:
-                status = f"stopped at train.max_steps={max_steps}"
+            status = stopped or status
             if self.prog.epoch_step < self.steps:  # stopped inside the epoch: keep its position for a resume
                 self._save(self.run_dir.last)
                 self._write(f"{status} (epoch {epoch + 1}, step {self.prog.epoch_step}/{self.steps}); last.pt saved")
@@ -155,13 +162,14 @@ class Trainer:
         return self._finish(status)
 
     # one epoch ------------------------------------------------------------------------------
-    def _epoch(self, epoch: int) -> tuple[int, bool]:
-        """Steps through the rest of ``epoch``; returns the samples seen and whether max_steps hit."""
+    def _epoch(self, epoch: int) -> tuple[int, str | None]:
+        """Steps through the rest of ``epoch``; returns the samples seen and why it stopped early, if it did."""
         cfg, prog, book = self.cfg.train, self.prog, self.book
         start_epoch(self.loader, epoch, skip_batches=prog.epoch_step)
         self.net.train()
         per_step = cfg.batch_size * self.dist.world_size
         seen, others = 0, []
+        self.clock.resume()  # from here: steps and data loading count, checkpoint writes do not
         with _progress_bar(self.dist.is_main) as bar:
             task = bar.add_task(f"epoch {epoch + 1}/{cfg.epochs}", total=self.steps * per_step,
                                 completed=prog.epoch_step * per_step, postfix="") if bar else None
@@ -173,6 +181,7 @@ class Trainer:
                 loss, correct, n = self._step(batch)
                 prog.step += 1
                 prog.epoch_step += 1
+                prog.train_seconds = self.clock.lap()
                 seen += per_step
                 for key, v in (("loss", loss * n), ("correct", correct), ("count", n)):
                     prog.running[key] += v
@@ -182,11 +191,15 @@ class Trainer:
                     bar.update(task, advance=per_step, postfix=f"loss {loss:.3f}")
                 if cfg.checkpoint_every and prog.step % cfg.checkpoint_every == 0:
                     self._save(self.run_dir.last)
-                if cfg.max_steps and prog.step >= cfg.max_steps:
+                if cfg.snapshot_every and prog.step % cfg.snapshot_every == 0:
+                    self._snapshot()
+                stopped = self._stop_reason()
+                if stopped:
                     self._gather_failures(others)
-                    return seen, True
+                    return seen, stopped
+                self.clock.resume()
         self._gather_failures(others)
-        return seen, False
+        return seen, None
 
     def _step(self, batch: Any) -> tuple[float, float, int]:
         bf16 = self.cfg.train.precision == "bf16"
@@ -196,7 +209,18 @@ class Trainer:
         out.loss.backward()
         self.optimizer.step()
         self.scheduler.step()
+        if self.rows is not None:
+            self.rows.step()
         return float(out.loss.item()), out.correct, out.count
+
+    def _stop_reason(self) -> str | None:
+        """Why training stops here (``train.max_steps`` / ``max_minutes`` reached), or None; rank 0's clock decides."""
+        t, prog = self.cfg.train, self.prog
+        if t.max_steps and prog.step >= t.max_steps:
+            return f"stopped at train.max_steps={t.max_steps}"
+        if t.max_minutes and self.dist.broadcast(prog.train_seconds) >= 60 * t.max_minutes:
+            return f"stopped at train.max_minutes={t.max_minutes}"
+        return None
 
     def _end_epoch(self, epoch: int, seen: int, seconds: float) -> None:
         """Epoch statistics, validation when due, ``last.pt`` (and ``best.pt``), metrics files."""
@@ -224,25 +248,43 @@ class Trainer:
 
     # checkpoints, logs ----------------------------------------------------------------------
     def _save(self, *paths: Path) -> None:
-        """Checkpoint to ``paths`` (rank 0 writes; every rank hands in its RNG state)."""
-        rngs = self.dist.gather(ck.capture_rng())
+        """Checkpoint to ``paths`` (rank 0 writes; every rank hands in its RNG state). Beside
+        ``last.pt`` every rank writes its shard of a sampled head first."""
+        p, last = self.prog, self.run_dir.last
+        head = self.rows.save_shard(last.parent, p.step) if self.rows is not None and last in paths else None
+        rngs = self.dist.gather(ck.capture_rng())  # also: every rank's shard is on disk
         if self.book is None:
             return
-        p = self.prog
         state = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                  "scheduler": ck.scheduler_state(self.scheduler), "epoch": p.epoch, "epoch_step": p.epoch_step,
                  "step": p.step, "running": dict(p.running), "best": dict(p.best), "rng": rngs,
                  "config": self.cfg.model_dump(mode="json"), "classes": self.classes.to_dict(),
                  "class_checksum": self.classes.checksum(), "num_classes": self.classes.num_classes,
-                 "logbook": self.book.state()}
+                 "logbook": self.book.state(), "train_seconds": p.train_seconds, **({"head": head} if head else {})}
         for path in paths:
             ck.save_checkpoint(path, state)
+        if head is not None:
+            RowTraining.prune(last.parent, p.step)
+
+    def _snapshot(self) -> None:
+        """``checkpoints/step-<N>.pt`` and its line in ``snapshots.jsonl`` (:mod:`placecell.training.snapshots`)."""
+        p, rel = self.prog, snapshot_path(self.prog.step)
+        self._save(self.run_dir.root / rel)
+        self._snapped_at = p.step
+        if self.book is not None:
+            record_snapshot(self.run_dir.root, {
+                "step": p.step, "epoch": p.epoch + (1 if p.epoch_step else 0),
+                "samples": p.step * self.cfg.train.batch_size * self.dist.world_size,
+                "train_seconds": round(p.train_seconds, 3), "path": rel})
 
     def _restore(self, path: Path, ckpt: dict[str, Any]) -> None:
         ck.load_state(self.model, ckpt["model"], path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
-        self.prog = Progress(ckpt["epoch"], ckpt["epoch_step"], ckpt["step"], dict(ckpt["running"]), dict(ckpt["best"]))
+        self.prog = Progress(ckpt["epoch"], ckpt["epoch_step"], ckpt["step"], dict(ckpt["running"]), dict(ckpt["best"]),
+                             float(ckpt.get("train_seconds", 0.0)))
+        if self.rows is not None:
+            self.rows.restore(path, ckpt)
         rngs = ckpt["rng"]
         ck.restore_rng(rngs[self.dist.rank] if self.dist.rank < len(rngs) else rngs[0])
 
@@ -260,7 +302,11 @@ class Trainer:
             "class_checksum": self.classes.checksum(), "objective": cfg.train.objective,
             "encoder": cfg.model.encoder, "precision": cfg.train.precision,
             "optimizer": {"kind": cfg.train.optimizer, "fused": bool(self.optimizer.defaults.get("fused"))},
+            "head": self.rows.summary() if self.rows is not None else {"kind": "full"},
         }
+        if self.rows is not None:
+            book.write(f"sampled head: {self.rows.head.num_classes:,} classes ({cfg.train.extra_classes:,} synthetic "
+                       f"distractors), sample rate {cfg.train.sample_rate}, {self.rows.head.num_local:,} rows here")
         book.write(f"training {n_train} scans in {self.classes.num_classes} classes, {params:,} parameters "
                    f"({cfg.model.encoder}, {cfg.train.objective}, {cfg.train.precision}), "
                    f"{self.steps} steps/epoch × {cfg.train.epochs} epochs on {self.device} × {self.dist.world_size}")
@@ -273,7 +319,8 @@ class Trainer:
 
     def _write_metrics(self, status: str) -> None:
         if self.book is not None:
-            self.book.summary.update({"epochs_done": self.prog.epoch, "steps": self.prog.step})
+            self.book.summary.update({"epochs_done": self.prog.epoch, "steps": self.prog.step,
+                                      "train_seconds": self.prog.train_seconds})
             self.book.write_metrics(status, self.prog.best)
 
     def _log_step(self, loss: float, accuracy: float) -> None:
@@ -294,6 +341,8 @@ class Trainer:
 
     def _finish(self, status: str) -> Path:
         run, book, prog = self.run_dir, self.book, self.prog
+        if self.cfg.train.snapshot_every and self._snapped_at != prog.step:
+            self._snapshot()  # the end of training is always a snapshot
         if book is not None:
             if not run.best.is_file() and run.last.is_file() and prog.epoch_step == 0:
                 # no validation score to choose by: the last epoch is the best we can name
@@ -304,52 +353,6 @@ class Trainer:
             book.close()
         self.dist.barrier()
         return run.root
-
-
-def _prepare_data(cfg: Config) -> tuple[Any, Any, list, np.ndarray, dict[str, Any]]:
-    """Dataset, split and the labelled training scans; scans that failed the listing check are left out."""
-    dataset = open_dataset(cfg.data.dataroot)
-    try:
-        split = make_split(dataset.records, cfg.data.protocol, cfg.data.cell_size, cfg.data.split_unit,
-                           cfg.data.holdout_map)
-    except ValueError as exc:
-        raise ConfigError(cfg.data.dataroot, f"cannot make the {cfg.data.protocol} split: {exc}",
-                          "check the data section of the config") from None
-    bad = {p.token: p for p in dataset.problems.problems}
-    train_records = split.train_records()
-    records = [r for r in train_records if r.token not in bad]
-    skipped = [bad[r.token] for r in train_records if r.token in bad]
-    if not records:
-        raise DataError(dataset.root, f"the {cfg.data.protocol} split has no usable training scans "
-                        f"({len(train_records)} listed, {len(skipped)} with file problems)",
-                        "check the dataset (`placecell stats`) and data.protocol / data.holdout_map")
-    listing = problem_summary(ProblemLog(skipped))
-    return dataset, split, records, split.classes.class_ids(records), listing
-
-
-def _make_batches(objective: Any, scans: TrainScans, cfg: Config, dist: distributed.Dist) -> Any:
-    """The objective's batch sampler; refuses (naming train.batch_size) one that gives no batch."""
-    problem = ""
-    try:
-        batches = objective.batches(scans.positions, cfg.train.batch_size, dist.world_size, dist.rank, cfg.train.seed)
-    except ValueError as exc:
-        batches, problem = None, f": {exc}"
-    if batches is None or batches.steps == 0:
-        raise ConfigError("train.batch_size", f"{cfg.train.batch_size} is too large: the {len(scans)} training scans "
-                          f"give no full {objective.name} batch per process ({dist.world_size} processes){problem}",
-                          "lower train.batch_size (contrastive: or contrastive.scans_per_place) or use more data")
-    return batches
-
-
-def _open_run(cfg: Config, ckpt_path: Path | None, dist: distributed.Dist) -> RunDir:
-    """A resumed run continues in its own folder (config rewritten); a new one gets a fresh folder."""
-    if ckpt_path is not None:
-        run = find_run(ckpt_path)
-        if dist.is_main:
-            atomic_write_text(run.config, dump(cfg))
-        return run
-    root = create_run(cfg.run.runs_dir, cfg.run.name, dump(cfg)).root if dist.is_main else None
-    return RunDir(Path(dist.broadcast(str(root) if root else None)))
 
 
 @contextlib.contextmanager

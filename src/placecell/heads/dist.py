@@ -72,11 +72,12 @@ class DistSoftmaxCE(torch.autograd.Function):
     """``mean_i [log Σ_all shards exp z_ic - z_{i,t_i}]`` from this shard's logits (N, K).
 
     ``col[i]`` is the column of sample i's target in this shard, -1 when another shard holds it.
-    Masked logits (-∞) get probability 0 and gradient 0.
+    Masked logits (-∞) get probability 0 and gradient 0. ``stats`` (a dict, optional) receives
+    ``"top1"``: (N,) bool, whether each target's logit is the largest of all shards' samples.
     """
 
     @staticmethod
-    def forward(ctx: Any, z: Tensor, col: Tensor, comm: Comm) -> Tensor:  # type: ignore[override]
+    def forward(ctx: Any, z: Tensor, col: Tensor, comm: Comm, stats: dict | None = None) -> Tensor:  # type: ignore[override]
         n = z.shape[0]
         with torch.no_grad():
             zmax = z.amax(dim=1) if z.shape[1] else z.new_full((n,), float("-inf"))
@@ -89,16 +90,18 @@ class DistSoftmaxCE(torch.autograd.Function):
             target[rows] = z[rows, col[rows]]
             comm.all_reduce(target)
             loss = (total.log() + zmax - target).mean()
+            if stats is not None:
+                stats["top1"] = target >= zmax
             p.div_(total[:, None])
         ctx.save_for_backward(p, rows, col)
         ctx.used = False
         return loss
 
     @staticmethod
-    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None]:  # type: ignore[override]
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None, None]:  # type: ignore[override]
         if ctx.used:  # the probabilities are turned into the gradient in place
             raise RuntimeError("the Partial FC loss can be back-propagated once (no retain_graph)")
         ctx.used = True
         p, rows, col = ctx.saved_tensors
         p[rows, col[rows]] -= 1.0
-        return p.mul_(grad / p.shape[0]), None, None
+        return p.mul_(grad / p.shape[0]), None, None, None

@@ -140,6 +140,7 @@ class PartialFCHead(nn.Module):
         self.slot_names: list[str] = []
         self.steps = 0  # training forwards so far: seeds the sampling, saved with the head
         self._last_index: Tensor | None = None
+        self.last_top1: Tensor | None = None  # this rank's samples whose target won among the sampled, unmasked rows
         self._batch: RowBatch | None = None
         self._gen: torch.Generator | None = None
 
@@ -251,7 +252,11 @@ class PartialFCHead(nn.Module):
         if self.training:
             self.steps += 1
         z = self._mask(self._logits(E, rows, col), T, index)
-        return DistSoftmaxCE.apply(z, col, self.comm)
+        stats: dict[str, Tensor] = {}
+        loss = DistSoftmaxCE.apply(z, col, self.comm, stats)
+        start = sum(sizes[: self.comm.rank])
+        self.last_top1 = stats["top1"][start : start + emb.shape[0]]
+        return loss
 
     def _check(self, emb: Tensor, labels: Tensor) -> Tensor:
         if emb.dim() != 2 or emb.shape[1] != self.dim:

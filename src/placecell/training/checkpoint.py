@@ -4,8 +4,10 @@ A checkpoint (``torch.save`` of a plain dict, loadable with ``weights_only=True`
 model, optimiser and scheduler states, ``epoch`` (completed epochs), ``epoch_step`` (steps done
 in the epoch in progress, 0 at an epoch boundary), ``step`` (global), the RNG states of python,
 numpy and torch (a list, one per torchrun rank), the resolved config, the class space (cell
-table and checksum), the best validation score so far, the metric history and the load-failure
-counts. Files are written
+table and checksum), the best validation score so far, the metric history, the load-failure
+counts and ``train_seconds`` (training-loop time, for ``train.max_minutes``). With
+``train.head=sampled`` ``last.pt`` also holds ``head``: the names of the per-rank shard files
+beside it and the row optimiser's schedule (:mod:`placecell.training.sampled_head`). Files are written
 with :func:`placecell.runs.atomic_torch_save`, so a ``kill -9`` never leaves a torn ``last.pt``.
 
 Other steps (evaluate, index, localize) get a ready model with :func:`load_trained`::
@@ -94,6 +96,11 @@ def check_compatible(path: Path, ckpt: dict[str, Any], cfg: Config, classes: Cla
         raise CheckpointError(path, f"the checkpoint was trained with train.objective={old_cfg.train.objective}, "
                               f"this run asks for {cfg.train.objective}",
                               "resume with the run's own config (omit --config) or start a new run")
+    for key in ("head", "extra_classes"):  # the shape of the class head
+        old, new = getattr(old_cfg.train, key), getattr(cfg.train, key)
+        if old != new:
+            raise CheckpointError(path, f"the checkpoint was trained with train.{key}={old}, this run asks for {new}",
+                                  "resume with the run's own config (omit --config) or start a new run")
     old_model = old_cfg.model.resolved().model_dump(mode="json")
     new_model = cfg.model.resolved().model_dump(mode="json")
     if old_model != new_model:

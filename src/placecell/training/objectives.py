@@ -178,13 +178,24 @@ OBJECTIVES: dict[str, type[Objective]] = {"classification": ClassificationObject
 
 
 def has_head(cfg: Config) -> bool:
-    """Whether the run's model has a class decoder (what :func:`placecell.models.build_model` needs)."""
-    return OBJECTIVES[cfg.train.objective].has_head
+    """Whether the run's model has a class decoder (what :func:`placecell.models.build_model` needs);
+    with ``train.head=sampled`` the class rows live outside the model."""
+    return OBJECTIVES[cfg.train.objective].has_head and cfg.train.head == "full"
 
 
-def build_objective(cfg: Config, classes: ClassSpace) -> Objective:
-    """The objective ``cfg.train.objective`` names, with its loss built from the config."""
+def build_objective(cfg: Config, classes: ClassSpace, dim: int | None = None) -> Objective:
+    """The objective ``cfg.train.objective`` names, with its loss built from the config.
+
+    ``train.head=sampled`` needs ``dim`` (the model's embedding size) for its
+    :class:`~placecell.heads.PartialFCHead` (:mod:`placecell.training.sampled_head`).
+    """
     if cfg.train.objective == "contrastive":
         return ContrastiveObjective(cfg.contrastive)
+    if cfg.train.head == "sampled":
+        from placecell.training.sampled_head import build_partial_fc
+
+        if dim is None:
+            raise ValueError("train.head=sampled: build_objective needs the embedding dim")
+        return build_partial_fc(cfg, classes, dim)
     neighbours = classes.neighbour_table(cfg.loss.neighbour_radius)  # once per run
     return ClassificationObjective(build_loss(cfg.loss, cfg.model.head, neighbours))

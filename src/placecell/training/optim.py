@@ -28,6 +28,16 @@ def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
+def build_row_optimizer(head, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """The lazy twin of :func:`build_optimizer` for a sampled head's rows (``train.head=sampled``):
+    adam → :class:`~placecell.heads.RowAdam`, adamw → its decoupled form, sgd → :class:`~placecell.heads.RowSGD`."""
+    from placecell.heads import RowAdam, RowSGD
+
+    if cfg.optimizer in ("adam", "adamw"):
+        return RowAdam(head, lr=cfg.lr, weight_decay=cfg.weight_decay, decoupled=cfg.optimizer == "adamw")
+    return RowSGD(head, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
 def fused_supported(params: list) -> bool:
     """Whether the fused Adam kernel takes these parameters (floating point, on CPU or CUDA)."""
     tensors = [p["params"] if isinstance(p, dict) else [p] for p in params]
