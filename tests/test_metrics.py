@@ -173,3 +173,40 @@ def test_csv_round_trip_reproduces_every_metric():
     assert repr(a) == repr(b)  # bit-identical numbers, NaNs included
     with pytest.raises(ValueError, match="retrievals.csv"):
         M.read_csv("a,b\n1,2\n")
+
+
+def test_precision_recall_counts_at_f1max_are_the_definition():
+    # 5 queries, all with a positive within R; top-1 correct for the 1st, 2nd and 4th by score
+    best = M.f1_max(np.array([0.9, 0.8, 0.7, 0.6, 0.5]), np.array([True, True, False, True, False]), num_positives=5)
+    assert (best["positives"], best["accepted"], best["true_positives"]) == (5, 4, 3)  # τ = 0.6
+    assert best["precision"] == pytest.approx(3 / 4) and best["recall"] == pytest.approx(3 / 5)
+    assert best["f1max"] == pytest.approx(2 * 0.75 * 0.6 / 1.35) and best["threshold"] == 0.6
+    none = M.f1_max(np.array([0.9]), np.array([False]), num_positives=0)
+    assert math.isnan(none["f1max"]) and none["positives"] == 0 and none["accepted"] == 0
+
+
+def test_a_high_scoring_unmatched_query_lowers_precision_not_recall():
+    # map a: two matched queries found at 0.9 / 0.8, one missed at 0.3 (its top-1 is 50 m off)
+    cell = [[[0.0, 0.0]], [[0.0, 0.0]], [[50.0, 0.0]]]
+    alone = make_retrievals(np.zeros((3, 2)), cell, score=[[0.9], [0.8], [0.3]])
+    base = M.summarize(alone, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
+    assert (base["pr_precision"], base["pr_recall"], base["pr_threshold"]) == (1.0, pytest.approx(2 / 3), 0.8)
+    assert base["pr_unmatched_accepted"] == 0
+    # the same plus an unmatched query (no database scan within R) whose wrong top-1 scores 0.95
+    both = make_retrievals(np.zeros((4, 2)), [*cell, [[80.0, 0.0]]], score=[[0.9], [0.8], [0.3], [0.95]],
+                           matched=[1, 1, 1, 0], positives=[[1, 1], [1, 1], [1, 1], [0, 0]])
+    row = M.summarize(both, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
+    assert row["recall@1"] == base["recall@1"] == pytest.approx(2 / 3)  # Recall@1 ignores unmatched queries
+    assert row["pr_threshold"] == 0.8 and row["pr_accepted"] == 3 and row["pr_true_positives"] == 2
+    assert row["pr_precision"] == pytest.approx(2 / 3) and row["pr_precision"] < base["pr_precision"]
+    assert row["pr_recall"] == base["pr_recall"] and row["pr_positives"] == 3  # same denominator
+    assert row["pr_f1max"] < base["pr_f1max"] and row["pr_unmatched_accepted"] == 1
+
+
+def test_an_unmatched_query_found_within_r_is_a_true_positive():
+    # unmatched (its cell holds no database scan) but a neighbouring cell's scan lies 1.5 m away and is found
+    ret = make_retrievals(np.zeros((2, 2)), [[[0.5, 0.0]], [[1.5, 0.0]]], score=[[0.9], [0.8]], matched=[1, 0],
+                          positives=[[1, 1], [1, 1]])
+    row = M.summarize(ret, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
+    assert row["pr_positives"] == 2 and row["pr_true_positives"] == 2  # counted in the recall denominator
+    assert row["pr_precision"] == 1.0 and row["pr_recall"] == 1.0 and row["pr_unmatched_accepted"] == 1

@@ -151,3 +151,27 @@ def test_quality_table_every_radius_with_provenance(world: Path, tmp_path: Path,
                 assert tab[name][r]["recall@1"] == got["recall@1"] and tab[name][r]["recall@1%"] == got["recall@1%cls"]
     md = (out / "quality.md").read_text()
     assert "| map | queries | metric | 2 m | 5 m | 9 m | 18 m | 25 m |" in md and q["machine"]["cpu"] in md
+
+
+def test_a_failing_point_is_recorded_and_the_grid_goes_on(swept: tuple[Path, dict], world: Path, tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    import shutil
+
+    from placecell.studies import sweep
+
+    out = tmp_path / "sweep"
+    shutil.copytree(swept[0], out)  # copy2 keeps the mtimes: both runs stay trained and evaluated
+    real = sweep.ensure_run
+
+    def first_breaks(cfg, folder, name):  # noqa: ANN001, ANN202 - ensure_run's signature
+        if name == POINTS[0].name:
+            raise RuntimeError("out of memory (simulated)")
+        return real(cfg, folder, name)
+
+    monkeypatch.setattr(sweep, "ensure_run", first_breaks)
+    result = run_sweep(None, world, POINTS, out, OVERRIDES, radius=5.0)
+    assert [e["status"] for e in result["entries"]] == ["failed", "done"]
+    assert result["entries"][0]["error"] == "RuntimeError: out of memory (simulated)"
+    assert result["entries"][1]["action"] == "skipped" and "recall@1" not in result["entries"][0]
+    _, rows = table(result)
+    assert rows[0][-1] == "failed: RuntimeError: out of memory (simulated)"

@@ -19,10 +19,12 @@ Definitions:
 - **chance@K**: the expected Recall@K of a uniformly random retrieval: for a query with p of the
   n database scans within R, ``1 − C(n−p, K) / C(n, K)``, averaged.
 - **MAR**: the mean over maps (with at least one query) of the per-map recall.
-- **F1max**: over all queries of a set, matched and unmatched. The top-1 retrieval is accepted if
-  its score ≥ τ; TP = accepted and within R, FP = accepted and not within R; positives = the
-  queries that have a database scan within R (every matched query does: its own cell centre is
-  at most h/√2 away). F1max is the best F1 over τ.
+- **F1max** (:mod:`placecell.metrics_pr`): over all queries of a set, matched and unmatched. The
+  top-1 retrieval is accepted if its score ≥ τ; TP = accepted and within R, FP = accepted and
+  not within R; positives (the recall denominator) = the queries that have a database scan within
+  R (every matched query does under the cell distance: its own cell centre is at most h/√2
+  away). F1max is the best F1 over τ; ``pr_unmatched_accepted`` counts the unmatched queries
+  accepted at its τ (each one a false positive unless its top-1 lies within R).
 
 Scores are "higher is more similar" (inner product, or −L2 distance; see :mod:`placecell.index`).
 
@@ -47,6 +49,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import gammaln
 from scipy.spatial import cKDTree
+
+from placecell.metrics_pr import f1_max, pr_curve  # noqa: F401 - pr_curve re-exported (M.pr_curve)
 
 RADII: tuple[float, ...] = (2.0, 5.0, 9.0, 18.0, 25.0)
 FIXED_KS: tuple[int, ...] = (1, 5, 10)
@@ -125,43 +129,6 @@ def count_within(query_xy: np.ndarray, db_xy: np.ndarray, radii: tuple[float, ..
     for j, r in enumerate(radii):
         out[:, j] = tree.query_ball_point(query_xy, r=float(r), return_length=True)
     return out
-
-
-def pr_curve(score: np.ndarray, correct: np.ndarray, num_positives: int) -> dict[str, np.ndarray]:
-    """Precision and recall of the top-1 retrieval over the threshold τ (accept if score ≥ τ).
-
-    Returns ``thresholds`` (descending, one per distinct score), ``precision``, ``recall``, ``f1``.
-    Queries with a NaN score (nothing retrieved) are never accepted.
-    """
-    score = np.asarray(score, dtype=np.float64)
-    correct = np.asarray(correct, dtype=bool)
-    keep = ~np.isnan(score)
-    score, correct = score[keep], correct[keep]
-    order = np.argsort(-score, kind="stable")
-    s, c = score[order], correct[order]
-    tp = np.cumsum(c)
-    fp = np.cumsum(~c)
-    last = np.r_[s[1:] != s[:-1], True] if len(s) else np.zeros(0, dtype=bool)
-    tp, fp, thr = tp[last].astype(np.float64), fp[last].astype(np.float64), s[last]
-    precision = tp / np.maximum(tp + fp, 1.0)
-    rec = tp / num_positives if num_positives > 0 else np.full_like(tp, np.nan)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f1 = np.where(precision + rec > 0, 2 * precision * rec / (precision + rec), 0.0)
-    return {"thresholds": thr, "precision": precision, "recall": rec, "f1": f1}
-
-
-def f1_max(score: np.ndarray, correct: np.ndarray, num_positives: int) -> dict[str, float]:
-    """The best F1 over τ with the precision, recall and threshold where it is reached."""
-    curve = pr_curve(score, correct, num_positives)
-    if len(curve["f1"]) == 0 or num_positives <= 0:
-        return {"f1max": float("nan"), "threshold": float("nan"), "precision": float("nan"), "recall": float("nan")}
-    i = int(np.nanargmax(curve["f1"]))
-    return {
-        "f1max": float(curve["f1"][i]),
-        "threshold": float(curve["thresholds"][i]),
-        "precision": float(curve["precision"][i]),
-        "recall": float(curve["recall"][i]),
-    }
 
 
 @dataclass
@@ -252,7 +219,9 @@ def map_metrics(ret: Retrievals, num_classes: int, distance: str = "cell", ks: S
             row[f"chance@{name}"] = float(np.mean(chance)) if len(chance) else float("nan")
         correct = hits(dist_all, 1, r)
         top1 = ret.score[:, 0] if len(ret) else np.zeros(0)
-        row.update({f"pr_{key}": v for key, v in f1_max(top1, correct, int((pos[:, j] > 0).sum())).items()})
+        best = f1_max(top1, correct, int((pos[:, j] > 0).sum()))
+        best["unmatched_accepted"] = int(np.sum(~matched & (top1 >= best["threshold"])))  # NaN τ: none
+        row.update({f"pr_{key}": v for key, v in best.items()})
         out["radii"][radius_key(r)] = row
     return out
 

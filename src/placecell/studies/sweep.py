@@ -13,17 +13,24 @@ Example::
     points = plan([16, 256], [20, 10], [True, False], seeds=[0])
     result = run_sweep("configs/lite.yaml", "worlds/small", points, Path("runs/sweep"), ["train.epochs=1"])
     columns, rows = table(result)
+
+The grid machinery is shared by every study made of independent runs (``bench sweep``, ``bench
+cells``): :func:`point_configs` resolves and checks every point's config up front,
+:func:`run_grid` trains and evaluates the points in order (one failed point is recorded, not
+fatal) and rewrites the study's table after each, :func:`point_entry` reads one point's state
+back from its run folder. A point is anything with a ``name`` and an ``overrides()`` list
+(:class:`GridPoint`).
 """
 
 from __future__ import annotations
 
 import itertools
 import traceback
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from placecell import __version__
 from placecell import metrics as M
@@ -65,15 +72,15 @@ def plan(embeddings: Sequence[int], decimations: Sequence[int], normalize: Seque
     return list(dict.fromkeys(points))
 
 
-def parse_ints(text: str, option: str) -> list[int]:
+def parse_ints(text: str, option: str, minimum: int = 1, example: str = "16,512,1024") -> list[int]:
     """``"16,512,1024"`` → ``[16, 512, 1024]``; anything else is a ConfigError naming the option."""
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         values = []
-    if not values or min(values) < 1:
-        raise ConfigError(option, f"expected a comma-separated list of positive integers, got {text!r}",
-                          f"e.g. {option} 16,512,1024")
+    if not values or min(values) < minimum:
+        kind = "positive integers" if minimum == 1 else f"integers ≥ {minimum}"
+        raise ConfigError(option, f"expected a comma-separated list of {kind}, got {text!r}", f"e.g. {option} {example}")
     return values
 
 
@@ -85,17 +92,74 @@ def parse_switches(text: str, option: str) -> list[bool]:
     return [SWITCH[w] for w in words]
 
 
-def point_configs(config: Path | str | None, dataroot: Path | str, points: Sequence[SweepPoint],
-                  overrides: Sequence[str] = ()) -> list[Config]:
-    """Every point's resolved config, all checked before any training starts."""
+class GridPoint(Protocol):
+    """One configuration of a study grid: its run folder's prefix and the overrides that make it."""
+
+    @property
+    def name(self) -> str: ...
+
+    def overrides(self) -> list[str]: ...
+
+
+SWEEP_HINT = ("use --embedding, --decimation, --normalize, --seeds (train.seed in the config is the first seed) "
+              "and --dataroot instead")
+
+
+def point_configs(config: Path | str | None, dataroot: Path | str, points: Sequence[GridPoint],
+                  overrides: Sequence[str] = (), hint: str = SWEEP_HINT, study: str = "sweep") -> list[Config]:
+    """Every point's resolved config, all checked before any training starts.
+
+    An override of a key the grid sets itself (or of ``data.dataroot``) is refused with ``hint``.
+    """
     swept = {o.partition("=")[0] for o in points[0].overrides()} if points else set()
     for item in overrides:
         if item.partition("=")[0].strip() in swept | {"data.dataroot"}:
-            raise ConfigError(f"override {item!r}", "the sweep sets this key itself",
-                              "use --embedding, --decimation, --normalize, --seeds (train.seed in the config is the "
-                              "first seed) and --dataroot instead")
+            raise ConfigError(f"override {item!r}", f"the {study} sets this key itself", hint)
     root = Path(dataroot).resolve()  # the runs' stored configs then compare equal from any working folder
     return [load_config(config, [f"data.dataroot={root}", *p.overrides(), *overrides]) for p in points]
+
+
+def run_grid(points: Sequence[GridPoint], cfgs: Sequence[Config], out: Path,
+             write: Callable[[dict[str, str], dict[str, str]], None]) -> None:
+    """Train and evaluate every point not done yet (:func:`ensure_run`), calling ``write(actions, errors)`` after each.
+
+    A point whose training raises an error other than a data / config problem is recorded in
+    ``errors`` (name → message) and the grid goes on with the next one, so one broken point
+    never loses the others; ``actions`` maps a name to what :func:`ensure_run` did.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    actions: dict[str, str] = {}
+    errors: dict[str, str] = {}
+    for i, (point, cfg) in enumerate(zip(points, cfgs), 1):
+        info(f"[{i}/{len(points)}] {point.name}")
+        try:
+            actions[point.name] = ensure_run(cfg, out, point.name).action
+        except DataError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - one broken point must not lose the rest of the study
+            errors[point.name] = f"{type(exc).__name__}: {exc}"
+            warn(f"{point.name} failed: {errors[point.name]}\n{traceback.format_exc(limit=3)}")
+        write(actions, errors)
+
+
+def point_entry(out: Path, name: str, action: str | None, error: str | None) -> tuple[dict[str, Any], RunDir | None]:
+    """A point's state from its run folder: status (pending / failed / done), run, training numbers.
+
+    Returns the entry and, when the point is done (trained and evaluated), its run folder.
+    """
+    entry: dict[str, Any] = {"status": "pending", "action": action}
+    done = None
+    folders = run_folders(out, name)
+    if folders:
+        run = RunDir(folders[0])
+        entry["run"] = run.name
+        if run.metrics_json.is_file():
+            entry["training"] = training_numbers(run.root)
+        if error is None and run.last.is_file() and evaluated(run):
+            entry["status"], done = "done", run
+    if error is not None:
+        entry.update(status="failed", error=error)
+    return entry, done
 
 
 def run_sweep(config: Path | str | None, dataroot: Path | str, points: Sequence[SweepPoint], out: Path,
@@ -110,22 +174,10 @@ def run_sweep(config: Path | str | None, dataroot: Path | str, points: Sequence[
     if not points:
         raise ConfigError(out, "the sweep has no configurations", "give --embedding, --decimation and --normalize values")
     cfgs = point_configs(config, dataroot, points, overrides)
-    out.mkdir(parents=True, exist_ok=True)
     header = {"command": command or provenance.command_line(), "machine": provenance.machine(),
               "config": str(config) if config is not None else None, "dataroot": str(Path(dataroot).resolve()),
               "overrides": list(overrides), "query_set": query_set, "radius": float(radius)}
-    actions: dict[str, str] = {}
-    errors: dict[str, str] = {}
-    for i, (point, cfg) in enumerate(zip(points, cfgs), 1):
-        info(f"[{i}/{len(points)}] {point.name}")
-        try:
-            actions[point.name] = ensure_run(cfg, out, point.name).action
-        except DataError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - one broken point must not lose the rest of the sweep
-            errors[point.name] = f"{type(exc).__name__}: {exc}"
-            warn(f"{point.name} failed: {errors[point.name]}\n{traceback.format_exc(limit=3)}")
-        write_sweep(collect(out, points, header, actions, errors), out)
+    run_grid(points, cfgs, out, lambda actions, errors: write_sweep(collect(out, points, header, actions, errors), out))
     return read_json(out / "sweep.json")
 
 
@@ -153,18 +205,11 @@ def map_order(name: str) -> tuple[int, str]:
 def _entry(out: Path, point: SweepPoint, query_set: str, radius: float, action: str | None,
            error: str | None) -> dict[str, Any]:
     """One point's row group from its run folder (status pending / failed / done)."""
-    entry: dict[str, Any] = {"name": point.name, **asdict(point), "status": "pending", "action": action}
-    folders = run_folders(out, point.name)
-    if folders:
-        run = RunDir(folders[0])
-        entry["run"] = run.name
-        if run.metrics_json.is_file():
-            entry["training"] = training_numbers(run.root)
+    state, run = point_entry(out, point.name, action, error)
+    entry: dict[str, Any] = {"name": point.name, **asdict(point), **state}
+    if run is not None:
         ev = run.root / EVAL_FOLDER / "metrics.json"
-        if error is None and run.last.is_file() and evaluated(run):
-            entry.update(status="done", **_recalls(read_json(ev), ev, query_set, radius))
-    if error is not None:
-        entry.update(status="failed", error=error)
+        entry.update(_recalls(read_json(ev), ev, query_set, radius))
     return entry
 
 
