@@ -1,4 +1,5 @@
-"""``placecell evaluate``: Recall@K tables, retrievals.csv, metrics and plots for a trained run or Scan Context."""
+"""``placecell evaluate``: Recall@K tables, retrievals.csv, metrics and plots for a trained run, an ensemble of
+checkpoints (``--ensemble mean|concat``) or Scan Context."""
 
 from __future__ import annotations
 
@@ -25,6 +26,11 @@ class Method(str, Enum):
 class Protocol(str, Enum):
     paper = "paper"
     lcpr = "lcpr"
+
+
+class Aggregation(str, Enum):
+    mean = "mean"
+    concat = "concat"
 
 
 def print_result(result: dict) -> None:
@@ -58,21 +64,43 @@ def _scan_context(dataroot: Path, protocol: str, split_unit: str, cell_size: flo
     return evaluate_scan_context(dataset, split, Config().eval, out_dir, workers=workers)
 
 
+def _ensemble(checkpoints: list[Path], run: Path | None, aggregation: str, dataroot: Path | None, protocol: str,
+              holdout_map: str | None, out: Path | None, device: str, workers: int, kind: str) -> dict:
+    """The ensemble of ``checkpoints`` on the split the options name (see :func:`placecell.ensemble.evaluate_ensemble`)."""
+    from placecell.ensemble import evaluate_ensemble
+
+    if run is not None or not checkpoints:
+        raise typer.BadParameter("--ensemble takes its models as --checkpoint CKPT, once per model (no --run)")
+    if holdout_map is not None and protocol != "paper":
+        raise typer.BadParameter(f"--holdout-map sets the holdout split; it does not combine with --protocol {protocol}")
+    return evaluate_ensemble(checkpoints, aggregation, dataroot=dataroot, protocol=protocol, holdout_map=holdout_map,
+                             out_dir=out, device=device, workers=workers, index_kind=kind)
+
+
 @app.command(
     epilog="Examples:  placecell evaluate --run runs/latest  |  "
     "placecell evaluate --checkpoint runs/latest/checkpoints/best.pt --out results/best  |  "
     "placecell evaluate --run runs/latest --dataroot worlds/small/nuscenes --json  |  "
-    "placecell evaluate --method scan-context --dataroot worlds/small/nuscenes --protocol lcpr --out results/sc"
+    "placecell evaluate --method scan-context --dataroot worlds/small/nuscenes --protocol lcpr --out results/sc  |  "
+    "placecell evaluate --checkpoint a/checkpoints/last.pt --checkpoint b/checkpoints/last.pt --ensemble mean "
+    "--holdout-map boston-seaport --out results/ens"
 )
 def evaluate(
     method: Method = typer.Option(Method.model, "--method",
                                   help="model: a trained run; scan-context: the Scan Context baseline (no checkpoint)."),
     run: Path | None = typer.Option(None, "--run", help="Run folder (its checkpoints/best.pt, else last.pt)."),
-    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="A checkpoint file (.pt)."),
+    checkpoint: list[Path] | None = typer.Option(None, "--checkpoint",
+                                                 help="A checkpoint file (.pt); repeat it with --ensemble."),
+    ensemble: Aggregation | None = typer.Option(None, "--ensemble",
+                                                help="model: evaluate the --checkpoint models together, their "
+                                                     "L2-normalised embeddings averaged (mean) or concatenated."),
+    holdout_map: str | None = typer.Option(None, "--holdout-map",
+                                           help="--ensemble: score on this map's holdout split (database its "
+                                                "earlier 90 %, queries the later 10 %) instead of --protocol."),
     dataroot: Path | None = typer.Option(None, "--dataroot",
                                          help="Dataset root; model default: the run's data.dataroot; "
                                               "required for scan-context."),
-    protocol: Protocol = typer.Option(Protocol.paper, "--protocol", help="scan-context: split protocol."),
+    protocol: Protocol = typer.Option(Protocol.paper, "--protocol", help="scan-context, --ensemble: split protocol."),
     split_unit: SplitUnit = typer.Option(SplitUnit.keyframe, "--split-unit",
                                          help="scan-context: split by keyframe (paper) or whole scenes."),
     cell_size: float = typer.Option(1.0, "--cell-size",
@@ -86,7 +114,7 @@ def evaluate(
                                           help="model: evaluate on data whose class set differs (out of domain)."),
     json_out: bool = typer.Option(False, "--json", help="Print metrics.json on stdout instead of tables."),
 ) -> None:
-    """Recall@1/5/10/1 % at 2-25 m per map and mean, chance level and F1max of a trained run or Scan Context.
+    """Recall@1/5/10/1 % at 2-25 m per map and mean, chance level and F1max of a trained run, an ensemble or Scan Context.
 
     Encodes the database and the val / test queries, searches each query in its own map's index
     and writes metrics.json, metrics.md, retrievals.csv and plots/.
@@ -95,23 +123,31 @@ def evaluate(
 
     from placecell.evaluate import evaluate_checkpoint
 
+    if holdout_map is not None and ensemble is None:
+        raise typer.BadParameter("--holdout-map applies to --ensemble; a single run is scored on its own split")
     if method is Method.scan_context:
-        if run is not None or checkpoint is not None:
+        if run is not None or checkpoint or ensemble is not None:
             raise typer.BadParameter("--method scan-context takes no --run or --checkpoint (it has no trained "
-                                     "model); drop them, or use --method model")
+                                     "model) and no --ensemble; drop them, or use --method model")
         if dataroot is None:
             raise typer.BadParameter("--method scan-context needs --dataroot DIR (the dataset to evaluate on)")
         if not cell_size > 0:
             raise typer.BadParameter(f"--cell-size must be positive metres, got {cell_size}")
         result = _scan_context(dataroot, protocol.value, split_unit.value, cell_size, out, workers)
+    elif ensemble is not None:
+        result = _ensemble(checkpoint or [], run, ensemble.value, dataroot, protocol.value, holdout_map, out, device,
+                           workers, kind.value)
     else:
-        if (run is None) == (checkpoint is None):
+        if (run is None) == (not checkpoint):
             raise typer.BadParameter("--method model needs exactly one of --run RUN or --checkpoint CKPT "
                                      "(or use --method scan-context --dataroot DIR for the baseline)")
-        if checkpoint is None:
+        if checkpoint and len(checkpoint) > 1:
+            raise typer.BadParameter(f"{len(checkpoint)} --checkpoint options need --ensemble mean or concat "
+                                     "(one model is evaluated at a time otherwise)")
+        if not checkpoint:
             best = run / "checkpoints" / "best.pt"
-            checkpoint = best if best.is_file() else run
-        result = evaluate_checkpoint(checkpoint, dataroot=dataroot, out_dir=out, device=device, workers=workers,
+            checkpoint = [best if best.is_file() else run]
+        result = evaluate_checkpoint(checkpoint[0], dataroot=dataroot, out_dir=out, device=device, workers=workers,
                                      index_kind=kind.value, allow_other_data=allow_other_data)
     if json_out:
         typer.echo(json.dumps(result))

@@ -1,0 +1,163 @@
+"""The hold-one-map-out study's tables, holdout.md, holdout.json and the bar plot holdout.png.
+
+Everything here reads the dict that :func:`placecell.studies.holdout.collect` builds from the
+evaluations' metrics.json files; nothing is recomputed.
+
+Example::
+
+    result = json.loads(Path("runs/holdout/holdout.json").read_text())
+    columns, rows = ood_table(result)
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+from placecell import metrics as M
+from placecell.runs import atomic_write_bytes, atomic_write_json, atomic_write_text
+from placecell.studies import provenance
+from placecell.studies.holdout import ALL_MAPS, RADII, holdout_name
+from placecell.studies.sweep import duration
+from placecell.summary import PERCENT_KEY, PERCENT_LABEL
+
+METRICS = (("recall@1", "R@1"), ("recall@1%", "R@1 %"))
+PLOT_COLUMNS = ("in-domain", "out-of-domain", "ensemble mean", "ensemble concat")
+PLOT_RADII = (18.0, 2.0)
+
+
+def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[Any]]:
+    """Per row group (a map, then "mean") a row per radius × metric: name, queries, metric, the columns' values."""
+    rows: list[list[Any]] = []
+    for name, by_col in groups.items():
+        first = next((v for v in by_col.values() if v is not None), None)
+        n = first["n_queries"] if first is not None else None
+        j = 0
+        for r in RADII:
+            rk = M.radius_key(r)
+            for key, label in METRICS:
+                values = [None if by_col.get(c) is None else by_col[c][rk][key] for c in columns]
+                rows.append([name if j == 0 else "", n if j == 0 else "", f"{label} {rk} m", *values])
+                j += 1
+    return rows
+
+
+def ood_table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
+    """Per held-out map: in-domain, the fair pair, out-of-domain and the ensembles (see :func:`captions`)."""
+    cols = list(result["ood_columns"])
+    return ["held-out map", "queries", "metric", *cols], _rows(result["ood"], cols)
+
+
+def paper_table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
+    """The paper split on every map: the all-maps model, each held-out model, the ensembles."""
+    models = list(result["paper_models"])
+    groups = {("mean (MAR)" if k == "mean" else k): v for k, v in result["paper"].items()}
+    return ["map", "queries", "metric", *models], _rows(groups, models)
+
+
+def captions(result: dict[str, Any]) -> dict[str, str]:
+    """What each table's columns are: model, database and queries, exactly."""
+    pk = PERCENT_KEY[result["percent_of"]]
+    qset = result["query_set"]
+    scans = (f"Every column scores the {qset} queries of the held-out map M against the same database: M's trainval "
+             "keyframes in time order, the first ⌊0.9·N⌋ the database, the rest the queries, kept when their 1 m cell "
+             "holds a database scan (the paper split and M's holdout split give exactly these scans). ")
+    ood = (scans + "in-domain: the all-maps model (trained on the earlier 90 % of every map, M's database included) "
+           "on the paper split; all-maps, holdout split: the same model on M's holdout split, so its Recall@1 % uses "
+           "the out-of-domain model's K; out-of-domain: the model trained on the other maps only, which never saw "
+           "M; ensemble mean / concat: all held-out models together on M's holdout split — every member but one "
+           f"trained on M, so not out-of-domain. Recall@1 % = {PERCENT_LABEL[pk]} of the split (paper split: all "
+           "maps' training cells; holdout split: the other maps'). mean: over held-out maps with matched queries.")
+    paper = (f"The paper split on every map ({qset} queries of map m against m's training scans, the earlier 90 %): "
+             "all-maps model, each holdout-M model (on map M it is out-of-domain, marked † in holdout.md: its "
+             "database there is scans it never saw), the ensembles of the held-out models. mean (MAR) as in "
+             "metrics.json: over maps with matched queries.")
+    return {"ood": ood, "paper": paper}
+
+
+def _cell(v: Any, mark: bool = False) -> str:
+    text = "–" if v is None else f"{v:.3f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
+    return text + (" †" if mark and v is not None else "")
+
+
+def _md_table(columns: list[str], rows: list[list[Any]], mark_own_map: bool = False) -> list[str]:
+    lines = ["| " + " | ".join(columns) + " |", "|---|---:|---|" + "---:|" * (len(columns) - 3)]
+    group = None
+    for r in rows:
+        group = r[0] or group
+        lines.append("| " + " | ".join(_cell(v, mark_own_map and j >= 3 and columns[j] == holdout_name(str(group)))
+                                       for j, v in enumerate(r)) + " |")
+    return lines
+
+
+def render_markdown(result: dict[str, Any]) -> str:
+    """holdout.md: provenance, the out-of-domain table, the paper-split table, the runs."""
+    cap = captions(result)
+    distance = "retrieved cell centre (φ⁻¹, the paper)" if result["distance"] == "cell" else "retrieved exact pose"
+    lines = [
+        "# placecell hold-one-map-out study (out-of-domain, ensembles, all maps blindly)", "",
+        f"- command: `{result['command']}`",
+        f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
+        f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
+        f"- held-out maps: {', '.join(result['maps'])}; {result['query_set']} queries; distance: {distance}",
+        f"- machine: {provenance.describe(result['machine'])}",
+        f"- every number read from the evaluations' `metrics.json` (= recompute_from_csv of their retrievals.csv); "
+        f"updated {result['updated']}", "",
+        "## Out-of-domain: each held-out map", "", cap["ood"], "",
+        *_md_table(*ood_table(result)), "",
+        "## In-domain: the paper split, every map", "", cap["paper"], "",
+        *_md_table(*paper_table(result), mark_own_map=True), "",
+        "## Runs", "", "| run | trained on | scans | classes | train time | folder |", "|---|---|---:|---:|---:|---|",
+    ]
+    for name, run in result["runs"].items():
+        tr = run["training"]
+        trained_on = "every map" if name == ALL_MAPS else f"all but {name.removeprefix('holdout-')}"
+        lines.append(f"| {name} | {trained_on} | {_cell(tr.get('train_scans'))} | {_cell(tr.get('num_classes'))} | "
+                     f"{duration(tr.get('train_s')) or '–'} | `{run['run']}` |")
+    lines += ["", "## Evaluations", "", "| evaluation | classes | file |", "|---|---:|---|"]
+    lines += [f"| {k} | {_cell(e['num_classes'])} | `{e['file']}` |" for k, e in result["evaluations"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def plot(result: dict[str, Any], path: Path) -> Path:
+    """Per held-out map (and the mean), Recall@1 bars at 18 m and 2 m: in-domain, out-of-domain, ensembles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    groups = [*result["maps"], "mean"]
+    fig, axes = plt.subplots(1, len(PLOT_RADII), figsize=(5.2 * len(PLOT_RADII), 4.2), dpi=110, sharey=True)
+    width = 0.8 / len(PLOT_COLUMNS)
+    x = np.arange(len(groups))
+    n = [(result["ood"][g]["out-of-domain"] or {}).get("n_queries") for g in groups]
+    labels = [f"{g} (n={k})" if k is not None else g for g, k in zip(groups, n)]
+    for ax, radius in zip(np.atleast_1d(axes), PLOT_RADII):
+        rk = M.radius_key(radius)
+        for i, col in enumerate(PLOT_COLUMNS):
+            got = [result["ood"][g][col] for g in groups]
+            values = [np.nan if v is None or v[rk]["recall@1"] is None else v[rk]["recall@1"] for v in got]
+            ax.bar(x + (i - (len(PLOT_COLUMNS) - 1) / 2) * width, values, width, label=col)
+        ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+        ax.set_ylim(0, 1.02)
+        ax.set_title(f"{result['query_set']} Recall@1 within {radius:g} m")
+        ax.grid(True, axis="y", alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("Recall@1 on the held-out map's queries")
+    handles, names = np.atleast_1d(axes)[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=len(PLOT_COLUMNS), fontsize=8)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def write_study(result: dict[str, Any], out: Path) -> None:
+    """holdout.png, holdout.md and holdout.json (last, so that it names the plot), each atomically."""
+    result["files"] = {"md": str(out / "holdout.md"), "json": str(out / "holdout.json"),
+                       "plot": str(plot(result, out / "holdout.png"))}
+    atomic_write_text(out / "holdout.md", render_markdown(result))
+    atomic_write_json(out / "holdout.json", result)
