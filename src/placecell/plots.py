@@ -1,13 +1,15 @@
 """Evaluation figures drawn from a :class:`~placecell.metrics.Retrievals` table (PNG, matplotlib Agg).
 
-Each figure is one query set, one line per map: recall against K, recall against the radius,
-and the precision–recall curve of the top-1 retrieval over the score threshold. Files are
+An evaluation's figure is one query set, one line per map: recall against K, recall against the
+radius, and the precision–recall curve of the top-1 retrieval over the score threshold. A study's
+figure (:func:`recall_vs_time`, :func:`recall_vs_radius_methods`) is one line per method. Files are
 written atomically.
 """
 
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -96,4 +98,51 @@ def precision_recall(ret: M.Retrievals, path: Path, radius: float, distance: str
     ax.set_xlim(0, 1.02)
     ax.set_ylim(0, 1.02)
     ax.set_title(title or f"Precision-recall of top-1 within {radius:g} m")
+    return _save(plt, fig, ax, path)
+
+
+def _colour(i: int) -> str:
+    return f"C{i % 10}"
+
+
+def recall_vs_time(curves: dict[str, list[list[tuple[float, float | None]]]], path: Path, ylabel: str,
+                   title: str = "") -> Path:
+    """Recall against training seconds: per method a faint line per seed and the mean over seeds in bold.
+
+    ``curves``: method → per seed a list of (training seconds, recall). The mean is taken on a common
+    time grid (linear interpolation) over the span every seed covers.
+    """
+    plt, fig, ax = _figure()
+    for i, (method, seeds) in enumerate(curves.items()):
+        seeds = [sorted((t, v) for t, v in s if v is not None) for s in seeds]
+        seeds = [s for s in seeds if s]
+        for s in seeds:
+            ax.plot([t for t, _ in s], [v for _, v in s], color=_colour(i), alpha=0.25, linewidth=0.8, marker=".")
+        if not seeds:
+            continue
+        lo, hi = max(s[0][0] for s in seeds), min(s[-1][0] for s in seeds)
+        grid = np.linspace(lo, hi, 50) if hi > lo else np.array([hi])
+        mean = np.mean([np.interp(grid, [t for t, _ in s], [v for _, v in s]) for s in seeds], axis=0)
+        ax.plot(grid, mean, color=_colour(i), linewidth=2, label=f"{method} (mean of {len(seeds)})")
+    ax.set_xlabel("training time (s, training loop only)")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or f"{ylabel} vs training time")
+    return _save(plt, fig, ax, path)
+
+
+def recall_vs_radius_methods(curves: dict[str, list[float | None]], radii: list[float], path: Path,
+                             marks: Sequence[float] = (), title: str = "") -> Path:
+    """Recall@1 against the match radius, one line per method; the tabulated radii dotted."""
+    plt, fig, ax = _figure()
+    for i, (method, values) in enumerate(curves.items()):
+        pts = [(r, v) for r, v in zip(radii, values) if v is not None]
+        if pts:
+            ax.plot([r for r, _ in pts], [v for _, v in pts], color=_colour(i), label=method)
+    for r in marks:
+        ax.axvline(r, color="grey", linestyle=":", linewidth=0.8)
+    ax.set_xlabel("match radius R (m)")
+    ax.set_ylabel("Recall@1 (mean over maps)")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or "Recall@1 vs match radius")
     return _save(plt, fig, ax, path)

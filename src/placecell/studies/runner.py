@@ -35,10 +35,12 @@ from placecell.report import info
 from placecell.runs import RunDir
 
 EVAL_FOLDER = "eval-last"
-# Keys that change how a run executes, not what it trains (a run resumes to the same weights whatever
-# they are), so a run made with other values still counts as this configuration's run.
-NEUTRAL_KEYS = ("run.", "train.max_steps", "train.checkpoint_every", "train.log_every", "train.workers",
-                "train.threads", "train.val_every")
+# Keys that change how a run executes or how far it goes, not what it trains (a run resumes to the same
+# weights whatever they are; snapshots are copies of the weights on the way), so a run made with other
+# values still counts as this configuration's run. The stop keys (max_steps, max_minutes) are checked
+# by training_done instead: a run stopped earlier than asked is resumed.
+NEUTRAL_KEYS = ("run.", "train.max_steps", "train.max_minutes", "train.checkpoint_every", "train.snapshot_every",
+                "train.log_every", "train.workers", "train.threads", "train.val_every")
 
 
 @dataclass
@@ -101,12 +103,16 @@ def check_same_config(run: RunDir, cfg: Config) -> None:
 
 
 def training_done(run: RunDir, cfg: Config) -> bool:
-    """Whether the run trained as far as ``cfg`` asks (all epochs, or its ``train.max_steps``)."""
+    """Whether the run trained as far as ``cfg`` asks: all epochs, or its ``train.max_steps`` or ``train.max_minutes``.
+
+    A run stopped by a limit that ``cfg`` does not set (or sets higher) is not done: it resumes.
+    """
     if not run.last.is_file() or not run.metrics_json.is_file():
         return False
     status = read_json(run.metrics_json).get("status", "")
-    stopped_as_asked = bool(cfg.train.max_steps) and status == f"stopped at train.max_steps={cfg.train.max_steps}"
-    return status == "finished" or stopped_as_asked
+    limits = {f"stopped at train.{key}={value}" for key in ("max_steps", "max_minutes")
+              if (value := getattr(cfg.train, key, None))}
+    return status == "finished" or status in limits
 
 
 def evaluated(run: RunDir) -> bool:

@@ -1,0 +1,247 @@
+"""What ``bench compare`` measures beyond a run's own evaluation: the learning curve, time to 95 %, latency, radius curve.
+
+* :func:`evaluate_snapshots` scores every training snapshot (``<run>/snapshots.jsonl``, written by
+  ``train.snapshot_every``) on the val queries against the full database — the same embeddings and
+  retrieval as :func:`placecell.evaluate.quick_recall` — and caches each result as
+  ``<run>/eval-snapshots/step-<N>.json``, skipped when it is newer than its checkpoint (the final
+  snapshot, the model of ``last.pt``, is read from the run's full evaluation instead);
+* :func:`time_to_fraction` reads the curve: the training seconds of the first snapshot whose Recall@1
+  reaches a fraction of the final one;
+* :func:`measure_latency` times single queries through the real path (load the scan, its eval view,
+  embed or describe it, search the map's index) on a few hundred val queries;
+* :func:`radius_curve` recomputes Recall@1 at any radius from an evaluation's ``retrievals.csv``.
+
+Example::
+
+    curve = evaluate_snapshots(run_dir, radii=(2.0, 9.0, 18.0))    # [{"step", "train_seconds", "recall@1": {...}}]
+    t95 = time_to_fraction([(p["train_seconds"], p["recall@1"]["18"]) for p in curve], final=0.8)
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from placecell import metrics as M
+from placecell.data.record import DataError, ScanError
+from placecell.report import track
+from placecell.runs import atomic_write_json
+
+SNAPSHOT_EVALS = "eval-snapshots"
+LATENCY_FILE = "latency.json"
+
+
+def read_snapshots(run_dir: Path) -> list[dict[str, Any]]:
+    """The run's snapshots.jsonl, one entry per step (a step written twice by a resumed run: the later line)."""
+    path = Path(run_dir) / "snapshots.jsonl"
+    if not path.is_file():
+        return []
+    by_step: dict[int, dict[str, Any]] = {}
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            entry = json.loads(line)
+            by_step[int(entry["step"])] = entry
+        except (ValueError, KeyError, TypeError) as exc:
+            raise DataError(path, f"line {n} is not a snapshot record ({type(exc).__name__}: {exc})",
+                            "delete the run folder to redo this configuration") from None
+    return [by_step[s] for s in sorted(by_step)]
+
+
+def _point(snap: dict[str, Any]) -> dict[str, Any]:
+    return {"step": int(snap["step"]), "epoch": snap.get("epoch"), "samples": snap.get("samples"),
+            "train_seconds": float(snap["train_seconds"]), "checkpoint": snap["path"]}
+
+
+def _fresh(result: Path, source: Path) -> bool:
+    return result.is_file() and result.stat().st_mtime_ns >= source.stat().st_mtime_ns
+
+
+def _from_full_eval(path: Path, radii: Sequence[float]) -> dict[str, Any]:
+    """The curve point of the final model from its full evaluation (the same matched val queries and MAR)."""
+    val = json.loads(path.read_text(encoding="utf-8"))["metrics"]["sets"]["val"]
+    get = lambda mm: {M.radius_key(r): mm["radii"].get(M.radius_key(r), {}).get("recall@1") for r in radii}  # noqa: E731
+    return {"n_queries": val["mean"]["n_queries"], "recall@1": get(val["mean"]),
+            "maps": {m: get(mm) for m, mm in val["maps"].items() if mm["n_queries"]}, "from": str(path)}
+
+
+def evaluate_snapshots(run_dir: Path, radii: Sequence[float] = (2.0, 9.0, 18.0), *, device: str = "cpu",
+                       workers: int = 0, final: tuple[int, Path] | None = None) -> list[dict[str, Any]]:
+    """Val Recall@1 (mean over maps) of every snapshot of a run, evaluating only those without a fresh cache file.
+
+    ``final``: (last step, its full evaluation's metrics.json); the snapshot of that step is the
+    final model, so its point is read from that evaluation instead of embedding everything again.
+    """
+    from placecell.evaluate import EmbedSettings, json_safe, load_for_eval, quick_recall
+    from placecell.training.checkpoint import load_trained
+
+    run_dir = Path(run_dir)
+    data = None  # (dataset, split), opened at the first snapshot that needs scoring
+    curve = []
+    for snap in track(read_snapshots(run_dir), "snapshot evaluations", unit="snapshot"):
+        ckpt = run_dir / snap["path"]
+        out = run_dir / SNAPSHOT_EVALS / f"{Path(snap['path']).stem}.json"
+        if not ckpt.is_file() and out.is_file():  # the checkpoint was deleted after scoring: keep its score
+            curve.append(json.loads(out.read_text(encoding="utf-8")))
+            continue
+        if not ckpt.is_file():
+            raise DataError(ckpt, "snapshots.jsonl names this checkpoint but it does not exist",
+                            "delete the run folder to redo this configuration")
+        if not _fresh(out, ckpt) and final is not None and int(snap["step"]) == final[0] and _fresh(final[1], ckpt):
+            atomic_write_json(out, {**_point(snap), **_from_full_eval(final[1], radii)})
+        elif not _fresh(out, ckpt):
+            if data is None:
+                trained, dataset, split = load_for_eval(ckpt, device=device)
+                data = (dataset, split)
+            else:
+                trained = load_trained(ckpt, device)
+            embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
+            got = quick_recall(trained.model, data[0], data[1], trained.config, embed=embed, radii=tuple(radii))
+            atomic_write_json(out, json_safe({
+                **_point(snap), "n_queries": got["n_queries"], "recall@1": {M.radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
+                "maps": {m: {M.radius_key(r): got[f"{m}/recall@1/{r:g}m"] for r in radii}
+                         for m in {k.split("/")[0] for k in got if k.count("/") == 2}},
+            }))
+        curve.append(json.loads(out.read_text(encoding="utf-8")))
+    return curve
+
+
+def time_to_fraction(curve: Sequence[tuple[float, float | None]], final: float | None,
+                     fraction: float = 0.95) -> float | None:
+    """Training seconds of the first curve point (seconds, recall) with recall ≥ ``fraction`` × ``final``.
+
+    None when there is no final value or no point reaches it. No interpolation: the answer is a
+    measured snapshot, so it is exact to within one snapshot interval.
+
+    >>> time_to_fraction([(10.0, 0.2), (20.0, 0.5), (30.0, 0.58), (40.0, 0.6)], final=0.6)
+    30.0
+    """
+    if final is None:
+        return None
+    goal = fraction * final
+    for seconds, value in sorted(curve, key=lambda p: p[0]):
+        if value is not None and value >= goal - 1e-12:
+            return float(seconds)
+    return None
+
+
+def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val") -> dict[str, Any]:
+    """Recall@1 at every radius of ``radii`` per map and their mean (MAR), from an evaluation's retrievals.csv.
+
+    The distance (cell centre or exact pose) is the one the evaluation used (the file's meta line);
+    only matched queries count, as in metrics.json, so the values at the evaluated radii are equal to it.
+    """
+    csv_path = Path(csv_path)
+    try:
+        ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
+    except (OSError, ValueError) as exc:
+        raise DataError(csv_path, f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+    keep = np.array([s == query_set for s in ret.query_set], dtype=bool) & ret.matched.astype(bool)
+    sub = ret.subset(keep)
+    dist, names = sub.dist(meta["distance"]), np.array(sub.map_name)
+    maps = {m: [M.recall(dist[names == m], 1, r) for r in radii] for m in sorted(set(sub.map_name))}
+    mean = [float(np.mean([v[i] for v in maps.values()])) if maps else None for i in range(len(radii))]
+    return {"radii": [float(r) for r in radii], "distance": meta["distance"], "maps": maps, "mean": mean}
+
+
+# latency ----------------------------------------------------------------------------------------
+def _pick(records: Sequence[Any], n: int) -> list[Any]:
+    """``n`` records spread evenly over the list (all when there are fewer)."""
+    if len(records) <= n:
+        return list(records)
+    return [records[int(i)] for i in np.linspace(0, len(records) - 1, n).round().astype(int)]
+
+
+def time_queries(dataset: Any, queries: Sequence[Any], encode_one: Callable[[np.ndarray, str], np.ndarray],
+                 index: Any, k: int, warmup: int = 5) -> dict[str, Any]:
+    """Per query: load the scan, encode it (eval view + embed, or a descriptor), search its map; p50/p95 in ms.
+
+    Scans that fail to load are counted (``load_failures``), not timed; queries of a map without a
+    database are skipped. The first ``warmup`` queries are run but not timed.
+    """
+    parts: dict[str, list[float]] = {"load": [], "encode": [], "search": [], "encode+search": []}
+    failures = 0
+    usable = [q for q in queries if q.map_name in index.maps]
+    for i, rec in enumerate(track([*usable[:warmup], *usable], "query latency", unit="query")):
+        t0 = time.perf_counter()
+        try:
+            points = dataset.load(rec)
+        except ScanError:
+            failures += i >= warmup
+            continue
+        t1 = time.perf_counter()
+        enc = encode_one(points, rec.token)
+        t2 = time.perf_counter()
+        index.search(rec.map_name, enc, k)
+        t3 = time.perf_counter()
+        if i >= warmup:
+            for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t1)):
+                parts[key].append(dt * 1e3)
+    out: dict[str, Any] = {"queries": len(parts["load"]), "load_failures": int(failures), "k": int(k)}
+    for key, values in parts.items():
+        out[f"{key}_p50_ms"] = float(np.percentile(values, 50)) if values else None
+        out[f"{key}_p95_ms"] = float(np.percentile(values, 95)) if values else None
+    return out
+
+
+def _latency_setup(method: Any, dataset: Any, split: Any, n_queries: int) -> tuple[Any, list[Any]]:
+    """The method's index of the full database (every evaluated map) and ``n_queries`` val queries."""
+    from placecell.embed import surviving
+
+    db = [r for m in split.eval_maps() for r in split.database(m)]
+    enc, problems = method.encode(dataset, db, "latency: database")
+    queries = [q for m in split.eval_maps() for q in split.queries(m, "val", matched=None)]
+    return method.index(enc, surviving(db, problems), split), _pick(queries, n_queries)
+
+
+def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: str = "cpu", workers: int = 0,
+                  threads: int | None = None) -> dict[str, Any]:
+    """Latency of a trained model (cached in ``out``, redone when older than the checkpoint)."""
+    from functools import partial
+
+    import torch
+
+    from placecell.embed import embed_scan
+    from placecell.evaluate import EmbedSettings, ModelRetriever, load_for_eval
+
+    if _fresh(out, checkpoint):
+        return json.loads(out.read_text(encoding="utf-8"))
+    trained, dataset, split = load_for_eval(checkpoint, device=device)
+    embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
+    index, queries = _latency_setup(ModelRetriever(trained.model, embed), dataset, split, n_queries)
+    one = partial(embed_scan, trained.model, decimation=embed.decimation, seed=embed.seed,
+                  num_points=embed.num_points, device=device)
+    before = torch.get_num_threads()
+    try:
+        if threads:
+            torch.set_num_threads(threads)
+        result = {**time_queries(dataset, queries, one, index, max(trained.config.eval.ks)),
+                  "threads": torch.get_num_threads(), "device": device, "index": index.schema["kind"],
+                  "encoder_parameters": sum(p.numel() for p in trained.model.encoder.parameters()),
+                  "checkpoint": str(checkpoint)}
+    finally:
+        torch.set_num_threads(before)
+    atomic_write_json(out, result)
+    return result
+
+
+def scan_context_latency(dataset: Any, split: Any, out: Path, *, ks: Sequence[int], n_queries: int = 200,
+                         workers: int = 0) -> dict[str, Any]:
+    """Latency of Scan Context (describe + ring-key candidates + column-shift re-ranking), cached in ``out``."""
+    from placecell.baselines.evaluate_sc import ScanContextRetriever
+    from placecell.baselines.scan_context import ScanContext
+
+    if out.is_file():
+        return json.loads(out.read_text(encoding="utf-8"))
+    method = ScanContextRetriever(ScanContext(), workers=workers)
+    index, queries = _latency_setup(method, dataset, split, n_queries)
+    result = {**time_queries(dataset, queries, lambda pts, _tok: method.sc.describe(pts)[None], index, max(ks)),
+              "index": index.schema["kind"]}
+    atomic_write_json(out, result)
+    return result
