@@ -175,3 +175,12 @@ def test_a_failing_point_is_recorded_and_the_grid_goes_on(swept: tuple[Path, dic
     assert result["entries"][1]["action"] == "skipped" and "recall@1" not in result["entries"][0]
     _, rows = table(result)
     assert rows[0][-1] == "failed: RuntimeError: out of memory (simulated)"
+
+
+def test_training_numbers_of_a_run_stopped_in_its_first_epoch_use_train_seconds(tmp_path: Path) -> None:
+    from placecell.studies.runner import training_numbers
+
+    (tmp_path / "metrics.json").write_text(json.dumps(
+        {"status": "stopped at train.max_minutes=2.0", "history": [], "train_seconds": 118.5, "steps": 40}))
+    numbers = training_numbers(tmp_path)
+    assert numbers["train_s"] == 118.5 and numbers["epochs"] == 0 and numbers["epoch_s"] is None

@@ -161,7 +161,9 @@ def training_numbers(run_dir: Path) -> dict[str, Any]:
     """Epoch time (mean over epochs), training time (their sum), parameters and epochs, from metrics.json.
 
     Times are the training loop's own (data loading, forward, backward, optimiser), without
-    validation or checkpoint writes; an epoch interrupted and resumed counts its resumed part.
+    validation or checkpoint writes; an epoch interrupted and resumed counts its resumed part. A run
+    stopped inside its first epoch (``train.max_steps``, ``train.max_minutes``) has no epoch history:
+    its training time is the run's accumulated ``train_seconds``.
     """
     path = RunDir(Path(run_dir)).metrics_json
     data = read_json(path)
@@ -171,6 +173,6 @@ def training_numbers(run_dir: Path) -> dict[str, Any]:
         "metrics_file": str(path), "status": data.get("status"), "epochs": len(seconds),
         "steps": data.get("steps"), "parameters": data.get("parameters"), "num_classes": data.get("num_classes"),
         "train_scans": data.get("train_scans"), "epoch_s": sum(seconds) / len(seconds) if seconds else None,
-        "train_s": sum(seconds) if seconds else None,
+        "train_s": sum(seconds) if seconds else data.get("train_seconds"),  # stopped mid-epoch: no history
         "samples_per_s": sum(r * s for r, s in zip(rates, seconds)) / sum(seconds) if seconds else None,
     }
