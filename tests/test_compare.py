@@ -78,6 +78,7 @@ def test_every_number_equals_a_recomputation_from_retrievals_csv(compared: tuple
             for rk, row in mm["radii"].items():
                 assert run["recall@1"][name][rk] == row["recall@1"]
                 assert run["recall@1%"][name][rk] == row["recall@1%cls"]
+                assert run["f1max"][name][rk] == row.get("pr_f1max")
                 assert m["recall@1"][name][rk] == {"mean": row["recall@1"], "std": None, "min": row["recall@1"],
                                                    "max": row["recall@1"], "n": 1} or row["recall@1"] is None
         curve = m["radius_curve"]

@@ -52,7 +52,7 @@ def stats(values: Iterable[float | None]) -> dict[str, Any]:
 
 
 def eval_numbers(path: Path) -> dict[str, Any]:
-    """Recall@1 and Recall@1 % per map and mean (MAR) at every radius of one evaluation's val queries."""
+    """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every radius."""
     ev = read_json(path)
     s = ev["metrics"]["sets"].get(QUERY_SET, {"maps": {}, "mean": {}})
     pk = PERCENT_KEY[ev.get("percent_of", "classes")]
@@ -61,7 +61,7 @@ def eval_numbers(path: Path) -> dict[str, Any]:
                         for name, mm in rows.items()}
     return {"eval_file": str(path), "class_checksum": ev.get("class_checksum"), "percent_of": ev.get("percent_of"),
             "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
-            "recall@1": pick("recall@1"), "recall@1%": pick(f"recall@{pk}")}
+            "recall@1": pick("recall@1"), "recall@1%": pick(f"recall@{pk}"), "f1max": pick("pr_f1max")}
 
 
 def _curve(run: Path) -> list[dict[str, Any]]:
@@ -120,7 +120,7 @@ def method_entry(method: str, encoder: str | None, objective: str | None, runs: 
                  latency_file: Path | None) -> dict[str, Any]:
     """A method's summary over its done runs (seeds)."""
     done = [r for r in runs if r["status"] == "done"]
-    summary = {key: over_seeds(done, key) for key in ("recall@1", "recall@1%")}
+    summary = {key: over_seeds(done, key) for key in ("recall@1", "recall@1%", "f1max")}
     curves = [r["radius_curve"] for r in done]
     latency = json.loads(latency_file.read_text(encoding="utf-8")) if latency_file and latency_file.is_file() else None
     return {
@@ -214,9 +214,9 @@ def _params(m: dict[str, Any]) -> str:
 
 
 def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Per method: MAR Recall@1 / @1 % at 2, 9, 18 m, time to 95 %, spread, parameters, latency, status."""
+    """Per method: MAR Recall@1 / @1 % at 2, 9, 18 m, F1max, time to 95 %, spread, parameters, latency, status."""
     columns = ["method", "encoder", "objective", "seeds", *(f"R@1 {r} m" for r in TABLE_RADII),
-               *(f"R@1 % {r} m" for r in TABLE_RADII), "time to 95 % (18 m)", "R@1 18 m std, min–max",
+               *(f"R@1 % {r} m" for r in TABLE_RADII), "F1max 18 m", "time to 95 % (18 m)", "R@1 18 m std, min–max",
                "params (train / query)", "latency p50 (ms)", "status"]
     rows = []
     for m in result["methods"]:
@@ -228,6 +228,7 @@ def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         lat = (m.get("latency") or {}).get("encode+search_p50_ms")
         rows.append([*_label(m), str(len(m["seeds"])) if m["encoder"] else "—",
                      *(_pm(mean1.get(r)) for r in TABLE_RADII), *(_pm(mean_p.get(r)) for r in TABLE_RADII),
+                     _pm(m.get("f1max", {}).get("mean", {}).get("18")),
                      (seconds(t95["mean"]) + (f" ± {seconds(t95['std'])}" if t95["std"] is not None else ""))
                      if t95["mean"] is not None else "" if m["encoder"] else "—", spread, _params(m),
                      f"{lat:.1f}" if lat is not None else "", m["status"]])
