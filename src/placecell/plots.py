@@ -109,8 +109,9 @@ def recall_vs_time(curves: dict[str, list[list[tuple[float, float | None]]]], pa
                    title: str = "") -> Path:
     """Recall against training seconds: per method a faint line per seed and the mean over seeds in bold.
 
-    ``curves``: method → per seed a list of (training seconds, recall). The mean is taken on a common
-    time grid (linear interpolation) over the span every seed covers.
+    ``curves``: method → per seed a list of (training seconds, recall). Seeds with as many points
+    (snapshots at the same steps) are averaged point by point, time and recall; otherwise the mean
+    is taken on a common time grid (linear interpolation) over the span every seed covers.
     """
     plt, fig, ax = _figure()
     for i, (method, seeds) in enumerate(curves.items()):
@@ -120,9 +121,12 @@ def recall_vs_time(curves: dict[str, list[list[tuple[float, float | None]]]], pa
             ax.plot([t for t, _ in s], [v for _, v in s], color=_colour(i), alpha=0.25, linewidth=0.8, marker=".")
         if not seeds:
             continue
-        lo, hi = max(s[0][0] for s in seeds), min(s[-1][0] for s in seeds)
-        grid = np.linspace(lo, hi, 50) if hi > lo else np.array([hi])
-        mean = np.mean([np.interp(grid, [t for t, _ in s], [v for _, v in s]) for s in seeds], axis=0)
+        if len({len(s) for s in seeds}) == 1:  # the same snapshot steps: average point by point
+            grid, mean = np.mean([[t for t, _ in s] for s in seeds], axis=0), np.mean([[v for _, v in s] for s in seeds], axis=0)
+        else:
+            lo, hi = max(s[0][0] for s in seeds), min(s[-1][0] for s in seeds)
+            grid = np.linspace(lo, hi, 50) if hi > lo else np.array([hi])
+            mean = np.mean([np.interp(grid, [t for t, _ in s], [v for _, v in s]) for s in seeds], axis=0)
         ax.plot(grid, mean, color=_colour(i), linewidth=2, label=f"{method} (mean of {len(seeds)})")
     ax.set_xlabel("training time (s, training loop only)")
     ax.set_ylabel(ylabel)
