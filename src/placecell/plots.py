@@ -35,6 +35,11 @@ def _save(plt, fig, ax, path: Path) -> Path:
     else:
         ax.text(0.5, 0.5, "no queries to plot", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
+    return save_figure(plt, fig, path)
+
+
+def save_figure(plt, fig, path: Path) -> Path:
+    """Render ``fig`` to PNG in memory, close it, write the file atomically; returns ``path``."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)

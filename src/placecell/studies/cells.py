@@ -276,14 +276,12 @@ def render_markdown(result: dict[str, Any]) -> str:
 
 def plot(result: dict[str, Any], path: Path) -> Path:
     """cells.png: mean Recall@1 at 2 m and 18 m against h (log axis), one line per r; dotted: the paper's rule."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from placecell.runs import atomic_write_bytes
+    from placecell.plots import save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110, sharey=True)
     done = [e for e in result["entries"] if e["status"] == "done"]
@@ -310,11 +308,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             ax.text(0.5, 0.5, "no finished runs yet", ha="center", va="center", transform=ax.transAxes)
     axes[0].set_ylabel("Recall@1")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return save_figure(plt, fig, path)
 
 
 def write_cells(result: dict[str, Any], out: Path) -> None:

@@ -11,12 +11,11 @@ Example::
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Any
 
 from placecell import metrics as M
-from placecell.runs import atomic_write_bytes, atomic_write_json, atomic_write_text
+from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.studies.holdout import ALL_MAPS, RADII, holdout_name
 from placecell.studies.sweep import duration
@@ -128,6 +127,8 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from placecell.plots import save_figure
+
     groups = [*result["maps"], "mean"]
     fig, axes = plt.subplots(1, len(PLOT_RADII), figsize=(5.2 * len(PLOT_RADII), 4.2), dpi=110, sharey=True)
     width = 0.8 / len(PLOT_COLUMNS)
@@ -148,11 +149,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     handles, names = np.atleast_1d(axes)[0].get_legend_handles_labels()
     fig.legend(handles, names, loc="lower center", ncol=len(PLOT_COLUMNS), fontsize=8)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return save_figure(plt, fig, path)
 
 
 def write_study(result: dict[str, Any], out: Path) -> None:
