@@ -49,7 +49,7 @@ from placecell.training.objectives import build_objective, has_head
 from placecell.training.optim import build_optimizer, build_scheduler
 from placecell.training.sampled_head import RowTraining
 from placecell.training.setup import make_batches, open_run, prepare_data
-from placecell.training.snapshots import Clock, last_snapshot_step, record_snapshot, snapshot_path
+from placecell.training.snapshots import Clock, last_snapshot_step, record_snapshot, snapshot_path, stop_status
 from placecell.training.views import make_view
 
 VAL_METRIC = "recall@1/18m"  # the paper's headline number, mean over maps
@@ -217,9 +217,9 @@ class Trainer:
         """Why training stops here (``train.max_steps`` / ``max_minutes`` reached), or None; rank 0's clock decides."""
         t, prog = self.cfg.train, self.prog
         if t.max_steps and prog.step >= t.max_steps:
-            return f"stopped at train.max_steps={t.max_steps}"
+            return stop_status("max_steps", t.max_steps)
         if t.max_minutes and self.dist.broadcast(prog.train_seconds) >= 60 * t.max_minutes:
-            return f"stopped at train.max_minutes={t.max_minutes}"
+            return stop_status("max_minutes", t.max_minutes)
         return None
 
     def _end_epoch(self, epoch: int, seen: int, seconds: float) -> None:

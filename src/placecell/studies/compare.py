@@ -136,7 +136,7 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
         planned = min(planned, cfg.train.max_steps)
     snaps = read_snapshots(run.root)
     rate = snaps[-1]["step"] / snaps[-1]["train_seconds"] if snaps and snaps[-1]["train_seconds"] > 0 else None
-    budget = getattr(cfg.train, "max_minutes", None)
+    budget = cfg.train.max_minutes
     if budget and rate:
         planned = min(planned, max(int(rate * budget * 60), 1))
     every = max(math.ceil(planned / max(snapshots, 1)), 1)

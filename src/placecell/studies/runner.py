@@ -33,6 +33,7 @@ from placecell.config import Config, ConfigError, load_config
 from placecell.data.record import DataError
 from placecell.report import info
 from placecell.runs import RunDir
+from placecell.training.snapshots import stop_status
 
 EVAL_FOLDER = "eval-last"
 # Keys that change how a run executes or how far it goes, not what it trains (a run resumes to the same
@@ -110,8 +111,7 @@ def training_done(run: RunDir, cfg: Config) -> bool:
     if not run.last.is_file() or not run.metrics_json.is_file():
         return False
     status = read_json(run.metrics_json).get("status", "")
-    limits = {f"stopped at train.{key}={value}" for key in ("max_steps", "max_minutes")
-              if (value := getattr(cfg.train, key, None))}
+    limits = {stop_status(key, value) for key in ("max_steps", "max_minutes") if (value := getattr(cfg.train, key))}
     return status == "finished" or status in limits
 
 

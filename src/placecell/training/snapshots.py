@@ -37,6 +37,11 @@ from placecell.runs import atomic_write_text
 SNAPSHOTS = "snapshots.jsonl"
 
 
+def stop_status(key: str, value: float | int) -> str:
+    """metrics.json's status of a run stopped by ``train.<key>`` (max_steps, max_minutes); studies match on it."""
+    return f"stopped at train.{key}={value}"
+
+
 def snapshot_path(step: int) -> str:
     """Path of the snapshot at ``step``, relative to the run folder."""
     return f"checkpoints/step-{step:07d}.pt"
