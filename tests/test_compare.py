@@ -58,6 +58,8 @@ def test_command_writes_the_table_the_plots_and_every_method(compared: tuple[Pat
     for m in result["methods"]:
         lat = m["latency"]
         assert lat["queries"] > 0 and lat["encode+search_p50_ms"] > 0 and lat["load_failures"] == 0
+    # a trained method's latency searches the database index its evaluation kept, instead of embedding again
+    assert [m["latency"].get("index_source") for m in result["methods"][:2]] == ["kept by the evaluation"] * 2
     trained = result["methods"][0]
     assert trained["parameters"] > trained["query_parameters"] > 0  # the class head is training-only
     md = (out / "compare.md").read_text()
@@ -132,7 +134,8 @@ def test_second_call_skips_finished_work_and_redoes_only_what_is_missing(compare
     assert (rd.root / "eval-snapshots" / "step-0000002.json").is_file()
     changed = {p for p in files if p.exists() and p.stat().st_mtime_ns != before[p]}
     assert changed == {rd.root / "eval-snapshots" / "step-0000002.json", rd.root / "eval-last" / "metrics.json",
-                       rd.root / "eval-last" / "retrievals.csv"}
+                       rd.root / "eval-last" / "retrievals.csv", rd.root / "eval-last" / "index" / "schema.json",
+                       rd.root / "eval-last" / "index" / "meta.csv"}
 
 
 def test_only_the_objective_differs_and_range_images_take_whole_sweeps(tiny_world: Path) -> None:

@@ -188,6 +188,12 @@ def test_evaluate_checkpoint_uses_the_run_settings(run_dir):
     assert result["checkpoint"]["epoch"] == 1
     assert result["embedding"]["decimation"] == 2 and result["embedding"]["num_points"] == 96
     assert recompute_from_csv(out / "retrievals.csv") == json.loads((out / "metrics.json").read_text())["metrics"]
+    # the evaluation keeps its database index, ready for localize, with how its vectors were made
+    from placecell.index import PlaceIndex
+
+    kept = PlaceIndex.load(out / "index", expect_model_checksum=result["model_checksum"],
+                           expect_class_checksum=result["class_checksum"])
+    assert kept.schema["counts"] == result["index"]["counts"] and kept.schema["embedding"] == result["embedding"]
 
 
 def test_evaluate_checkpoint_refuses_other_data(run_dir, tmp_path: Path):
@@ -217,6 +223,10 @@ def test_cli_evaluate_index_localize(run_dir, world, tmp_path: Path):
     assert res.exit_code == 0, res.output
     hits = json.loads(res.output)["results"]
     assert len(hits) == 3 and hits[0]["token"] == "village_004.bin" and hits[0]["score"] == pytest.approx(1.0, abs=1e-5)
+    res = runner.invoke(app, ["localize", "--index", str(tmp_path / "ev" / "index"), "--checkpoint", str(run_dir),
+                              str(scan), "--k", "3", "--json"])  # the index that evaluate kept serves the same
+    assert res.exit_code == 0, res.output
+    assert [h["token"] for h in json.loads(res.output)["results"]][:1] == ["village_004.bin"]
     res = runner.invoke(app, ["localize", "--index", str(tmp_path / "idx"), "--checkpoint", str(run_dir),
                               str(scan), "--map", "town", "--k", "2", "--json"])
     assert res.exit_code == 0, res.output

@@ -41,6 +41,8 @@ from placecell.embed import embed_records, surviving
 from placecell.index import PlaceIndex, model_checksum
 from placecell.runs import atomic_write_json, atomic_write_text
 
+INDEX_FOLDER = "index"  # the database index an evaluation of a checkpoint keeps beside metrics.json
+
 QUERY_SETS = ("val", "test")
 
 
@@ -167,20 +169,22 @@ def _embed_queries(method: Retriever, dataset: Any, split: Any, which: str,
 
 def evaluate(model: Any, dataset: Any, split: Any, cfg_eval: Any, out_dir: Path | str, *,
              embed: EmbedSettings | None = None, index_kind: str = "exact",
-             extra: dict[str, Any] | None = None) -> dict[str, Any]:
+             extra: dict[str, Any] | None = None, keep_index: dict[str, Any] | None = None) -> dict[str, Any]:
     """Full evaluation of ``model`` on ``split``; writes the output folder and returns metrics.json's content.
 
     ``cfg_eval`` is a :class:`placecell.config.EvalConfig` (radii, ks, distance, percent_of,
     decimation_seed, batch_size), a whole Config (then its augment settings embed too), or None
     for the defaults; ``embed`` sets the decimation and number of points (its seed and batch size
     are taken from an EvalConfig when one is given). ``extra`` is added to metrics.json.
+    ``keep_index`` (entries for its schema): also save the database index as ``<out_dir>/index/``,
+    which ``placecell localize --index`` serves and query latency reuses without embedding again.
     """
     return evaluate_with(ModelRetriever(model, _settings(embed, cfg_eval), index_kind), dataset, split, cfg_eval,
-                         out_dir, extra=extra)
+                         out_dir, extra=extra, keep_index=keep_index)
 
 
 def evaluate_with(method: Retriever, dataset: Any, split: Any, cfg_eval: Any, out_dir: Path | str, *,
-                  extra: dict[str, Any] | None = None) -> dict[str, Any]:
+                  extra: dict[str, Any] | None = None, keep_index: dict[str, Any] | None = None) -> dict[str, Any]:
     """:func:`evaluate` for any :class:`Retriever`: the same retrieval, metrics and files."""
     out_dir = Path(out_dir)
     radii = tuple(float(r) for r in _ev(cfg_eval, "radii", M.RADII))
@@ -223,6 +227,9 @@ def evaluate_with(method: Retriever, dataset: Any, split: Any, cfg_eval: Any, ou
         "out_dir": str(out_dir), **(extra or {}),
     }
     write_outputs(result, ret, meta, out_dir)
+    if keep_index is not None:
+        index.schema.update(keep_index)
+        index.save(out_dir / INDEX_FOLDER)
     return result
 
 
@@ -358,7 +365,8 @@ def evaluate_checkpoint(checkpoint: Path | str, *, dataroot: Path | str | None =
             out_dir = trained.path.parent / f"eval-{trained.path.stem}"
     embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
     return evaluate(trained.model, dataset, split, trained.config.eval, out_dir, embed=embed, index_kind=index_kind,
-                    extra={"checkpoint": {"path": str(trained.path), "epoch": trained.epoch}})
+                    extra={"checkpoint": {"path": str(trained.path), "epoch": trained.epoch}},
+                    keep_index=_index_provenance(embed, trained.path))
 
 
 def index_checkpoint(checkpoint: Path | str, dataroot: Path | str | None, out: Path | str, *, kind: str = "exact",
@@ -367,7 +375,11 @@ def index_checkpoint(checkpoint: Path | str, dataroot: Path | str | None, out: P
     trained, dataset, split = load_for_eval(checkpoint, dataroot, device)
     embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
     index, problems = _build_index(ModelRetriever(trained.model, embed, kind), dataset, split)
-    index.schema["embedding"] = asdict(embed)
-    index.schema["checkpoint"] = str(trained.path)
+    index.schema.update(_index_provenance(embed, trained.path))
     index.save(out)
     return index, problems
+
+
+def _index_provenance(embed: EmbedSettings, checkpoint: Path) -> dict[str, Any]:
+    """What an index folder records of how its vectors were made (localize embeds queries the same way)."""
+    return {"embedding": asdict(embed), "checkpoint": str(checkpoint)}

@@ -49,7 +49,7 @@ from placecell.studies.compare_measure import (
     scan_context_latency,
 )
 from placecell.studies.compare_report import SCAN_CONTEXT, collect, write_compare
-from placecell.studies.runner import StudyRun, ensure_run, eval_device, read_json, run_folders
+from placecell.studies.runner import EVAL_FOLDER, StudyRun, ensure_run, eval_device, read_json, run_folders
 
 ENCODERS = tuple(get_args(ModelConfig.model_fields["encoder"].annotation))
 OBJECTIVES = tuple(get_args(TrainConfig.model_fields["objective"].annotation))
@@ -238,6 +238,8 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
                                final=(int(steps), done.eval_json))
 
         attempt(point.name, job)
+    from placecell.evaluate import INDEX_FOLDER
+
     firsts: dict[str, tuple[ComparePoint, Config]] = {}
     for point, cfg in zip(points, cfgs):
         firsts.setdefault(point.method, (point, cfg))  # latency: each method's first seed
@@ -247,5 +249,5 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
         run = RunDir(run_folders(out, point.name)[0])
         attempt(f"{method} latency", lambda run=run, cfg=cfg: model_latency(
             run.last, run.root / LATENCY_FILE, n_queries=latency_queries, device=eval_device(cfg),
-            workers=cfg.train.workers, threads=cfg.train.threads))
+            workers=cfg.train.workers, threads=cfg.train.threads, index_dir=run.root / EVAL_FOLDER / INDEX_FOLDER))
     return read_json(out / "compare.json")

@@ -29,7 +29,7 @@ import numpy as np
 
 from placecell import metrics as M
 from placecell.data.record import DataError, ScanError
-from placecell.report import track
+from placecell.report import track, warn
 from placecell.runs import atomic_write_json
 
 SNAPSHOT_EVALS = "eval-snapshots"
@@ -190,19 +190,42 @@ def time_queries(dataset: Any, queries: Sequence[Any], encode_one: Callable[[np.
     return out
 
 
-def _latency_setup(method: Any, dataset: Any, split: Any, n_queries: int) -> tuple[Any, list[Any]]:
-    """The method's index of the full database (every evaluated map) and ``n_queries`` val queries."""
+def _latency_queries(split: Any, n_queries: int) -> list[Any]:
+    """``n_queries`` val queries (matched or not) spread over every evaluated map."""
+    return _pick([q for m in split.eval_maps() for q in split.queries(m, "val", matched=None)], n_queries)
+
+
+def _latency_index(method: Any, dataset: Any, split: Any) -> Any:
+    """The method's index of the full database (every evaluated map), embedded here."""
     from placecell.embed import surviving
 
     db = [r for m in split.eval_maps() for r in split.database(m)]
     enc, problems = method.encode(dataset, db, "latency: database")
-    queries = [q for m in split.eval_maps() for q in split.queries(m, "val", matched=None)]
-    return method.index(enc, surviving(db, problems), split), _pick(queries, n_queries)
+    return method.index(enc, surviving(db, problems), split)
+
+
+def _kept_index(folder: Path | None, checkpoint: Path, model: Any, split: Any) -> Any:
+    """The index that the checkpoint's evaluation kept (``evaluate(keep_index=…)``), if it is this model's; else None."""
+    from placecell.index import PlaceIndex, model_checksum
+
+    if folder is None or not _fresh(folder / "schema.json", checkpoint):
+        return None
+    try:
+        index = PlaceIndex.load(folder, expect_model_checksum=model_checksum(model),
+                                expect_class_checksum=split.classes.checksum())
+    except DataError as exc:
+        warn(f"{exc}; embedding the database again for the latency")
+        return None
+    return index if set(split.eval_maps()) <= set(index.maps) else None
 
 
 def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: str = "cpu", workers: int = 0,
-                  threads: int | None = None) -> dict[str, Any]:
-    """Latency of a trained model (cached in ``out``, redone when older than the checkpoint)."""
+                  threads: int | None = None, index_dir: Path | None = None) -> dict[str, Any]:
+    """Latency of a trained model (cached in ``out``, redone when older than the checkpoint).
+
+    ``index_dir``: the index folder its evaluation kept; searched as is instead of embedding the
+    database again when it is newer than the checkpoint and holds this model's vectors.
+    """
     from functools import partial
 
     import torch
@@ -214,7 +237,11 @@ def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: 
         return json.loads(out.read_text(encoding="utf-8"))
     trained, dataset, split = load_for_eval(checkpoint, device=device)
     embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
-    index, queries = _latency_setup(ModelRetriever(trained.model, embed), dataset, split, n_queries)
+    index = _kept_index(index_dir, checkpoint, trained.model, split)
+    source = "kept by the evaluation" if index is not None else "embedded for the latency"
+    if index is None:
+        index = _latency_index(ModelRetriever(trained.model, embed), dataset, split)
+    queries = _latency_queries(split, n_queries)
     one = partial(embed_scan, trained.model, decimation=embed.decimation, seed=embed.seed,
                   num_points=embed.num_points, device=device)
     before = torch.get_num_threads()
@@ -223,6 +250,7 @@ def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: 
             torch.set_num_threads(threads)
         result = {**time_queries(dataset, queries, one, index, max(trained.config.eval.ks)),
                   "threads": torch.get_num_threads(), "device": device, "index": index.schema["kind"],
+                  "index_source": source,
                   "encoder_parameters": sum(p.numel() for p in trained.model.encoder.parameters()),
                   "checkpoint": str(checkpoint)}
     finally:
@@ -240,7 +268,7 @@ def scan_context_latency(dataset: Any, split: Any, out: Path, *, ks: Sequence[in
     if out.is_file():
         return json.loads(out.read_text(encoding="utf-8"))
     method = ScanContextRetriever(ScanContext(), workers=workers)
-    index, queries = _latency_setup(method, dataset, split, n_queries)
+    index, queries = _latency_index(method, dataset, split), _latency_queries(split, n_queries)
     result = {**time_queries(dataset, queries, lambda pts, _tok: method.sc.describe(pts)[None], index, max(ks)),
               "index": index.schema["kind"]}
     atomic_write_json(out, result)
