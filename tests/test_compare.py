@@ -64,6 +64,7 @@ def test_command_writes_the_table_the_plots_and_every_method(compared: tuple[Pat
     assert trained["parameters"] > trained["query_parameters"] > 0  # the class head is training-only
     md = (out / "compare.md").read_text()
     assert "| pointnet2-contrastive | PointNet++ | contrastive | 1 |" in md and "Who wins at each radius:" in md
+    assert "schedule with `train.epochs=1`, `train.max_steps=4`; 2 evenly spaced snapshot(s)" in md  # how far runs went
     assert [w["radius"] for w in result["winners"]] == list(RADIUS_TABLE)
     assert set(result["objective_duels"]["pointnet2"]) == set(RADIUS_TABLE)
     best = max(result["methods"], key=lambda m: m["recall@1"]["mean"]["18"]["mean"])["recall@1"]["mean"]["18"]["mean"]

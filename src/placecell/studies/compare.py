@@ -211,7 +211,7 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
               "contrastive_config": str(contrastive_config) if contrastive_config is not None else None,
               "dataroot": str(Path(dataroot).resolve()), "overrides": list(overrides),
               "budget_minutes": budget_minutes, "snapshots": snapshots, "scan_context": scan_context,
-              "latency_queries": latency_queries}
+              "latency_queries": latency_queries, "pilot_steps": PILOT_STEPS}
     actions: dict[str, str] = {}
     errors: dict[str, str] = {}
 

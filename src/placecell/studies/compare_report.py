@@ -275,13 +275,16 @@ def _md(columns: list[str], rows: list[list[str]]) -> list[str]:
 def render_markdown(result: dict[str, Any]) -> str:
     """compare.md: provenance, the main table, the per-map tables, the radius table and the verdicts."""
     pk = PERCENT_KEY.get(result.get("percent_of") or "classes", "1%cls")
-    budget = f"{result['budget_minutes']:g} min of training each" if result["budget_minutes"] else "the full schedule"
+    stops = [f"`{o}`" for o in result["overrides"] if o.partition("=")[0].strip() in ("train.epochs", "train.max_steps")]
+    budget = (f"{result['budget_minutes']:g} min of training loop each" if result["budget_minutes"] else
+              f"the config's schedule{' with ' + ', '.join(stops) if stops else ''}")
     lines = [
         "# placecell compare: classification vs contrastive vs Scan Context", "",
         f"- command: `{result['command']}`",
         f"- dataset: `{result['dataroot']}`; base config `{result['config']}` (contrastive section from "
         f"`{result['contrastive_config']}`); overrides: {', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
-        f"- training: {budget}, about {result['snapshots']} snapshots per run; each model scored on its last.pt",
+        f"- training: {budget}; {result['snapshots']} evenly spaced snapshot(s) per run besides the pilot's "
+        f"(step {result.get('pilot_steps', '?')}); each model scored on its last.pt",
         f"- {result['query_set']} queries against the full database of their map; values: mean ± sample std over "
         f"seeds; Recall@1 % = {PERCENT_LABEL[pk]}; latency: p50 per query of embed (or describe) + search, "
         f"first seed, {result['latency_queries']} queries",
