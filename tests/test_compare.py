@@ -129,9 +129,14 @@ def test_second_call_skips_finished_work_and_redoes_only_what_is_missing(compare
     rd = _run(out, POINTS[1].name)
     (rd.root / "eval-snapshots" / "step-0000002.json").unlink()
     shutil.rmtree(rd.root / "eval-last")
+    # --no-snapshot-evals: the final model is evaluated again, the snapshot is left unscored
+    again = run_compare(LITE, tiny_world, POINTS, out, OVERRIDES, contrastive_config=CONTRASTIVE, snapshots=2,
+                        latency_queries=8, command="again", snapshot_evals=False)
+    assert [m["runs"][0]["action"] for m in again["methods"][:2]] == ["skipped", "evaluated"]
+    assert not (rd.root / "eval-snapshots" / "step-0000002.json").exists() and not again["snapshot_evals"]
     again = run_compare(LITE, tiny_world, POINTS, out, OVERRIDES, contrastive_config=CONTRASTIVE, snapshots=2,
                         latency_queries=8, command="again")
-    assert [m["runs"][0]["action"] for m in again["methods"][:2]] == ["skipped", "evaluated"]
+    assert [m["runs"][0]["action"] for m in again["methods"][:2]] == ["skipped", "skipped"]
     assert (rd.root / "eval-snapshots" / "step-0000002.json").is_file()
     changed = {p for p in files if p.exists() and p.stat().st_mtime_ns != before[p]}
     assert changed == {rd.root / "eval-snapshots" / "step-0000002.json", rd.root / "eval-last" / "metrics.json",

@@ -30,6 +30,9 @@ def compare(
     objectives: str = typer.Option("classification,contrastive", "--objectives", help="Objectives, comma-separated."),
     scan_context: bool = typer.Option(True, "--scan-context/--no-scan-context", help="Also evaluate Scan Context."),
     snapshots: int = typer.Option(4, "--snapshots", min=1, help="About this many snapshots per run (the time curve)."),
+    snapshot_evals: bool = typer.Option(True, "--snapshot-evals/--no-snapshot-evals",
+                                        help="Score every snapshot (the time curve, time to 95 %); off: only the "
+                                        "final models, scored snapshots are still read."),
     latency_queries: int = typer.Option(200, "--latency-queries", min=1, help="Queries timed for the latency."),
     out: Path | None = typer.Option(None, "--out", help="Study folder (default runs/compare-<timestamp>); "
                                     "an existing one is resumed: finished work is skipped."),
@@ -57,7 +60,8 @@ def compare(
     info(f"compare of {len(points)} runs{' and Scan Context' if scan_context else ''} in [bold]{out}[/bold]")
     result = run_compare(config, root, points, out, overrides or [], contrastive_config=contrastive_config,
                          budget_minutes=budget_minutes, snapshots=snapshots, scan_context=scan_context,
-                         latency_queries=latency_queries, command=provenance.command_line())
+                         latency_queries=latency_queries, command=provenance.command_line(),
+                         snapshot_evals=snapshot_evals)
     print_table(f"compare {out}: val queries, mean over maps", *main_table(result),
                 caption=provenance.describe(result["machine"]))
     print_table("Recall@1 by match radius", *radius_table(result), caption="\n".join(verdict_lines(result)))

@@ -194,11 +194,13 @@ def ensure_scan_context(cfg: Config, out: Path, *, latency_queries: int) -> Path
 def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequence[ComparePoint], out: Path,
                 overrides: Sequence[str] = (), *, contrastive_config: Path | str | None = None,
                 budget_minutes: float | None = None, snapshots: int = 4, scan_context: bool = True,
-                latency_queries: int = 200, command: str | None = None) -> dict[str, Any]:
+                latency_queries: int = 200, command: str | None = None, snapshot_evals: bool = True) -> dict[str, Any]:
     """Run (or finish) the whole comparison in ``out``; returns (and writes) compare.json's content.
 
     A run that fails with an error other than a data / config problem is recorded as failed and
-    the comparison goes on; run again to retry it.
+    the comparison goes on; run again to retry it. ``snapshot_evals=False`` trains and evaluates
+    the final models only: snapshots are still written, and runs whose snapshots are not scored
+    yet have no time to 95 % until a later call scores them.
     """
     out = Path(out)
     if not points and not scan_context:
@@ -211,7 +213,8 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
               "contrastive_config": str(contrastive_config) if contrastive_config is not None else None,
               "dataroot": str(Path(dataroot).resolve()), "overrides": list(overrides),
               "budget_minutes": budget_minutes, "snapshots": snapshots, "scan_context": scan_context,
-              "latency_queries": latency_queries, "pilot_steps": PILOT_STEPS}
+              "latency_queries": latency_queries, "pilot_steps": PILOT_STEPS,
+              "snapshot_evals": snapshot_evals}
     actions: dict[str, str] = {}
     errors: dict[str, str] = {}
 
@@ -234,8 +237,9 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
             done = ensure_point(cfg, out, point.name, snapshots)
             actions[point.name] = done.action
             steps = read_json(RunDir(done.run_dir).metrics_json)["steps"]
-            evaluate_snapshots(done.run_dir, CURVE_RADII, device=eval_device(cfg), workers=cfg.train.workers,
-                               final=(int(steps), done.eval_json))
+            if snapshot_evals:
+                evaluate_snapshots(done.run_dir, CURVE_RADII, device=eval_device(cfg), workers=cfg.train.workers,
+                                   final=(int(steps), done.eval_json))
 
         attempt(point.name, job)
     from placecell.evaluate import INDEX_FOLDER
