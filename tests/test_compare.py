@@ -9,6 +9,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_train import TINY
 from typer.testing import CliRunner
@@ -19,7 +20,8 @@ from placecell.evaluate import recompute_from_csv
 from placecell.runs import RunDir
 from placecell.studies.compare import plan, point_configs, run_compare, snapshot_every
 from placecell.studies.compare_measure import evaluate_snapshots, radius_curve, read_snapshots, time_to_fraction
-from placecell.studies.compare_report import RADIUS_TABLE, stats
+from placecell import metrics as M
+from placecell.studies.compare_report import PR_RADII, RADIUS_TABLE, stats
 from placecell.studies.runner import config_differences, run_folders, training_done
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,7 +51,7 @@ def _run(out: Path, name: str) -> RunDir:
 
 def test_command_writes_the_table_the_plots_and_every_method(compared: tuple[Path, dict]) -> None:
     out, result = compared
-    for png in ("recall_vs_time.png", "recall_vs_radius.png"):
+    for png in ("recall_vs_time.png", "recall_vs_radius.png", "precision_recall.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [m["method"] for m in result["methods"]] == ["pointnet2-classification", "pointnet2-contrastive",
                                                         "scan-context"]
@@ -88,6 +90,33 @@ def test_every_number_equals_a_recomputation_from_retrievals_csv(compared: tuple
         for rk in RADIUS_TABLE:  # the 1–25 m curve passes through the evaluated radii
             assert curve["recall@1"][curve["radii"].index(float(rk))] == pytest.approx(val["mean"]["radii"][rk]["recall@1"])
         assert radius_curve(folder / "retrievals.csv", [18.0])["mean"] == [val["mean"]["radii"]["18"]["recall@1"]]
+
+
+def test_unmatched_query_table_is_the_per_map_f1max_and_its_counts(compared: tuple[Path, dict]) -> None:
+    out, result = compared
+    md = (out / "compare.md").read_text()
+    assert "## Unmatched queries" in md and "![precision-recall](precision_recall.png)" in md
+    for m in result["methods"]:
+        (run,) = m["runs"]
+        folder = out / "scan-context" if m["method"] == "scan-context" else _run(out, run["name"]).root / "eval-last"
+        maps = recompute_from_csv(folder / "retrievals.csv")["sets"]["val"]["maps"]
+        assert m["pr"]["n_unmatched"]["mean"] == sum(mm["n_unmatched"] for mm in maps.values())
+        for rk in PR_RADII:
+            rows = [mm["radii"][rk] for mm in maps.values()]
+            f1 = [r["pr_f1max"] for r in rows if r.get("pr_f1max") is not None]  # a map with no positive has none
+            assert m["pr"][rk]["pr_f1max"]["mean"] == (pytest.approx(np.mean(f1)) if f1 else None)
+            for key in ("pr_accepted", "pr_true_positives", "pr_unmatched_accepted", "pr_positives"):
+                assert m["pr"][rk][key]["mean"] == sum(r.get(key) or 0 for r in rows)
+            if f1:
+                assert f"| {m['method']} | {rk} m | {np.mean(f1):.3f} |" in md
+        # the plotted curve pools every val query of every map, unmatched ones included
+        ret, meta = M.read_csv((folder / "retrievals.csv").read_text())
+        val = ret.subset(np.array([q == "val" for q in ret.query_set]))
+        curve = m["pr_curve"]
+        assert curve["n_queries"] == len(val) and curve["n_unmatched"] == int((~val.matched.astype(bool)).sum())
+        assert len(curve["precision"]) == len(curve["recall"]) > 0 and max(curve["recall"]) <= 1.0
+        assert curve["f1max"] == pytest.approx(max(2 * p * r / (p + r) if p + r else 0.0
+                                                   for p, r in zip(curve["precision"], curve["recall"])))
 
 
 def test_snapshot_curve_and_time_to_95(compared: tuple[Path, dict]) -> None:

@@ -2,7 +2,8 @@
 
 An evaluation's figure is one query set, one line per map: recall against K, recall against the
 radius, and the precision–recall curve of the top-1 retrieval over the score threshold. A study's
-figure (:func:`recall_vs_time`, :func:`recall_vs_radius_methods`) is one line per method. Files are
+figure (:func:`recall_vs_time`, :func:`recall_vs_radius_methods`, :func:`precision_recall_methods`) is one
+line per method. Files are
 written atomically.
 """
 
@@ -154,4 +155,18 @@ def recall_vs_radius_methods(curves: dict[str, list[float | None]], radii: list[
     ax.set_ylabel("Recall@1 (mean over maps)")
     ax.set_ylim(0, 1.02)
     ax.set_title(title or "Recall@1 vs match radius")
+    return _save(plt, fig, ax, path)
+
+
+def precision_recall_methods(curves: dict[str, dict], path: Path, radius: float, title: str = "") -> Path:
+    """Precision–recall of the top-1, one line per method (``curves``: method → precision, recall, f1max, n_queries)."""
+    plt, fig, ax = _figure()
+    for i, (method, c) in enumerate(curves.items()):
+        ax.plot(c["recall"], c["precision"], color=_colour(i), marker=".", markersize=2,
+                label=f"{method} (F1max {c['f1max']:.2f}, n={c['n_queries']})")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or f"Precision-recall of top-1 within {radius:g} m, all maps pooled")
     return _save(plt, fig, ax, path)

@@ -9,7 +9,8 @@
   reaches a fraction of the final one;
 * :func:`measure_latency` times single queries through the real path (load the scan, its eval view,
   embed or describe it, search the map's index) on a few hundred val queries;
-* :func:`radius_curve` recomputes Recall@1 at any radius from an evaluation's ``retrievals.csv``.
+* :func:`radius_curve` recomputes Recall@1 at any radius from an evaluation's ``retrievals.csv``;
+  :func:`pooled_pr_curve` the precision–recall curve of its top-1 over all queries of all maps.
 
 Example::
 
@@ -148,6 +149,29 @@ def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val")
     maps = {m: [M.recall(dist[names == m], 1, r) for r in radii] for m in sorted(set(sub.map_name))}
     mean = [float(np.mean([v[i] for v in maps.values()])) if maps else None for i in range(len(radii))]
     return {"radii": [float(r) for r in radii], "distance": meta["distance"], "maps": maps, "mean": mean}
+
+
+def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> dict[str, Any]:
+    """Precision and recall of the top-1 over the score threshold, all queries of every map pooled.
+
+    Matched and unmatched queries alike, under the evaluation's distance, with the definitions of
+    :mod:`placecell.metrics_pr`. Pooling treats the maps as one drive, so its F1max differs from
+    the per-map F1max that metrics.json averages (both are reported).
+    """
+    csv_path = Path(csv_path)
+    try:
+        ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
+    except (OSError, ValueError) as exc:
+        raise DataError(csv_path, f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+    sub = ret.subset(np.array([s == query_set for s in ret.query_set], dtype=bool))
+    j = list(sub.radii).index(radius)
+    correct = M.hits(sub.dist(meta["distance"]), 1, radius)
+    positives = int((sub.positives(meta["distance"])[:, j] > 0).sum())
+    curve = M.pr_curve(sub.score[:, 0], correct, positives)
+    best = M.f1_max(sub.score[:, 0], correct, positives)
+    return {"radius": float(radius), "distance": meta["distance"], "n_queries": len(sub),
+            "n_unmatched": int((~sub.matched.astype(bool)).sum()), "positives": positives,
+            "precision": curve["precision"].tolist(), "recall": curve["recall"].tolist(), "f1max": best["f1max"]}
 
 
 # latency ----------------------------------------------------------------------------------------

@@ -5,8 +5,10 @@ and their mean (MAR) at every evaluated radius from each run's ``eval-last/metri
 ``recompute_from_csv`` of its ``retrievals.csv``), as mean, sample std, min and max over seeds;
 the training seconds to reach 95 % of the final Recall@1 at 18 m (from the snapshot curve); the
 parameters; the query latency of the first seed; the Recall@1 curve over radii 1–25 m from the
-retrievals; and per radius the winner. Written atomically as ``compare.json`` and ``compare.md``
-with ``recall_vs_time.png`` and ``recall_vs_radius.png``.
+retrievals; per radius the winner; and the loop-closure view over all queries, matched and
+unmatched (F1max with its precision and recall per map, then MAR; the counts summed over maps; the
+first seed's pooled precision–recall curve). Written atomically as ``compare.json`` and
+``compare.md`` with ``recall_vs_time.png``, ``recall_vs_radius.png`` and ``precision_recall.png``.
 
 Example::
 
@@ -28,7 +30,8 @@ from placecell import __version__, plots
 from placecell.evaluate import json_safe
 from placecell.runs import RunDir, atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.compare_measure import LATENCY_FILE, SNAPSHOT_EVALS, radius_curve, time_to_fraction
+from placecell.studies.compare_measure import (LATENCY_FILE, SNAPSHOT_EVALS, pooled_pr_curve, radius_curve,
+                                               time_to_fraction)
 from placecell.studies.runner import EVAL_FOLDER, evaluated, read_json, run_folders, training_numbers
 from placecell.studies.sweep import duration, map_order, millions
 from placecell.summary import PERCENT_KEY, PERCENT_LABEL
@@ -39,6 +42,9 @@ TABLE_RADII = ("2", "9", "18")
 RADIUS_TABLE = ("2", "5", "9", "18", "25")
 CURVE_RADII = tuple(float(r) for r in np.arange(1.0, 25.01, 0.5))
 FRACTION, FRACTION_RADIUS = 0.95, "18"
+PR_RADII = ("2", "18")
+PR_MEANS, PR_SUMS = ("pr_f1max", "pr_precision", "pr_recall"), ("pr_accepted", "pr_true_positives",
+                                                                "pr_unmatched_accepted", "pr_positives")
 ENCODER_LABEL = {"pointnet2": "PointNet++", "range_image": "range image", None: "—"}
 
 
@@ -51,6 +57,16 @@ def stats(values: Iterable[float | None]) -> dict[str, Any]:
             "min": float(v.min()), "max": float(v.max()), "n": len(v)}
 
 
+def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
+    """Per radius: F1max, precision and recall at it, mean over maps (MAR); the counts summed over maps."""
+    out: dict[str, Any] = {"n_unmatched": sum(mm.get("n_unmatched") or 0 for mm in maps.values())}
+    for rk in PR_RADII:
+        rows = [mm["radii"][rk] for mm in maps.values() if rk in mm.get("radii", {})]
+        mean = lambda key: float(np.mean(v)) if (v := [r[key] for r in rows if r.get(key) is not None]) else None  # noqa: E731
+        out[rk] = {**{k: mean(k) for k in PR_MEANS}, **{k: sum(r.get(k) or 0 for r in rows) for k in PR_SUMS}}
+    return out
+
+
 def eval_numbers(path: Path) -> dict[str, Any]:
     """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every radius."""
     ev = read_json(path)
@@ -61,7 +77,8 @@ def eval_numbers(path: Path) -> dict[str, Any]:
                         for name, mm in rows.items()}
     return {"eval_file": str(path), "class_checksum": ev.get("class_checksum"), "percent_of": ev.get("percent_of"),
             "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
-            "recall@1": pick("recall@1"), "recall@1%": pick(f"recall@{pk}"), "f1max": pick("pr_f1max")}
+            "recall@1": pick("recall@1"), "recall@1%": pick(f"recall@{pk}"), "f1max": pick("pr_f1max"),
+            "pr": _pr_numbers(s["maps"])}
 
 
 def _curve(run: Path) -> list[dict[str, Any]]:
@@ -121,12 +138,17 @@ def method_entry(method: str, encoder: str | None, objective: str | None, runs: 
     """A method's summary over its done runs (seeds)."""
     done = [r for r in runs if r["status"] == "done"]
     summary = {key: over_seeds(done, key) for key in ("recall@1", "recall@1%", "f1max")}
+    pr = {rk: {k: stats(r["pr"][rk][k] for r in done) for k in (*PR_MEANS, *PR_SUMS)} for rk in PR_RADII}
+    pr["n_unmatched"] = stats(r["pr"]["n_unmatched"] for r in done)
+    first = done[0] if done else None
+    pr_csv = Path(first["eval_file"]).with_name("retrievals.csv") if first else None
     curves = [r["radius_curve"] for r in done]
     latency = json.loads(latency_file.read_text(encoding="utf-8")) if latency_file and latency_file.is_file() else None
     return {
         "method": method, "encoder": encoder, "objective": objective, "seeds": [r["seed"] for r in done],
         "status": "done" if done and len(done) == len(runs) else "partial" if done else runs[0]["status"],
-        "runs": runs, **summary,
+        "runs": runs, **summary, "pr": pr,
+        "pr_curve": pooled_pr_curve(pr_csv, float(FRACTION_RADIUS), QUERY_SET) if pr_csv else None,
         "time_to_95_s": stats(r["time_to_95_s"] for r in done),
         "train_seconds": stats(r["train_seconds"] for r in done),
         "parameters": next((r["training"]["parameters"] for r in done), None),
@@ -253,6 +275,22 @@ def radius_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                      for m in result["methods"]]
 
 
+def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Per method and radius: F1max with P and R at it (MAR), and the queries accepted at its τ (summed over maps)."""
+    columns = ["method", "radius", "F1max", "precision", "recall", "positives", "accepted", "correct",
+               "unmatched accepted (of unmatched)"]
+    rows = []
+    for m in result["methods"]:
+        n_un = (m["pr"].get("n_unmatched") or {}).get("mean")
+        for rk in PR_RADII:
+            pr = m["pr"].get(rk, {})
+            count = lambda k: f"{pr[k]['mean']:.0f}" if pr.get(k, {}).get("mean") is not None else ""  # noqa: E731
+            rows.append([m["method"], f"{rk} m", *(_pm(pr.get(k)) for k in PR_MEANS), count("pr_positives"),
+                         count("pr_accepted"), count("pr_true_positives"),
+                         count("pr_unmatched_accepted") + (f" (of {n_un:.0f})" if n_un is not None else "")])
+    return columns, rows
+
+
 def verdict_lines(result: dict[str, Any]) -> list[str]:
     """'Who wins at each radius' and, per encoder, classification against contrastive, in words."""
     lines = []
@@ -299,6 +337,13 @@ def render_markdown(result: dict[str, Any]) -> str:
         lines += [f"## Per map within {rk} m", "", *_md(*map_table(result, rk))]
     lines += ["## Match radius (Recall@1, MAR)", "", *_md(*radius_table(result)), "Who wins at each radius:", "",
               *verdict_lines(result), "", "![Recall@1 vs radius](recall_vs_radius.png)", "",
+              "## Unmatched queries: precision, recall and F1max of the top-1 over the score threshold", "",
+              "All queries of the set, matched and unmatched. Per map: F1max over thresholds τ (accept the top-1 if "
+              "its score ≥ τ), with the precision and recall at that τ; recall's denominator (positives) is the "
+              "queries with a database scan within the radius. F1max, precision and recall: mean over maps, then "
+              "± std over seeds; the counts: at each map's F1max τ, summed over maps, mean over seeds. The plot "
+              "pools the first seed's queries of all maps into one curve (its F1max in the legend).", "",
+              *_md(*unmatched_table(result)), "![precision-recall](precision_recall.png)", "",
               "## Recall@1 within 18 m against training time", "", "![Recall@1 vs training time](recall_vs_time.png)", ""]
     if result["errors"]:
         lines += ["## Failed", "", *(f"- {k}: {v}" for k, v in result["errors"].items()), ""]
@@ -314,5 +359,7 @@ def write_compare(result: dict[str, Any], out: Path) -> None:
     plots.recall_vs_radius_methods({m["method"]: m["radius_curve"]["recall@1"] for m in result["methods"]},
                                    list(CURVE_RADII), out / "recall_vs_radius.png",
                                    marks=[float(r) for r in RADIUS_TABLE])
+    plots.precision_recall_methods({m["method"]: m["pr_curve"] for m in result["methods"] if m.get("pr_curve")},
+                                   out / "precision_recall.png", float(FRACTION_RADIUS))
     atomic_write_text(out / "compare.md", render_markdown(result))
     atomic_write_json(out / "compare.json", result)
