@@ -14,13 +14,13 @@ import pytest
 from test_train import TINY
 from typer.testing import CliRunner
 
+from placecell import metrics as M
 from placecell.cli import app
 from placecell.config import ConfigError, load_config
 from placecell.evaluate import recompute_from_csv
 from placecell.runs import RunDir
 from placecell.studies.compare import plan, point_configs, run_compare, snapshot_every
 from placecell.studies.compare_measure import evaluate_snapshots, radius_curve, read_snapshots, time_to_fraction
-from placecell import metrics as M
 from placecell.studies.compare_report import PR_RADII, RADIUS_TABLE, stats
 from placecell.studies.runner import config_differences, run_folders, training_done
 
@@ -110,7 +110,7 @@ def test_unmatched_query_table_is_the_per_map_f1max_and_its_counts(compared: tup
             if f1:
                 assert f"| {m['method']} | {rk} m | {np.mean(f1):.3f} |" in md
         # the plotted curve pools every val query of every map, unmatched ones included
-        ret, meta = M.read_csv((folder / "retrievals.csv").read_text())
+        ret, _ = M.read_csv((folder / "retrievals.csv").read_text())
         val = ret.subset(np.array([q == "val" for q in ret.query_set]))
         curve = m["pr_curve"]
         assert curve["n_queries"] == len(val) and curve["n_unmatched"] == int((~val.matched.astype(bool)).sum())

@@ -62,8 +62,9 @@ def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"n_unmatched": sum(mm.get("n_unmatched") or 0 for mm in maps.values())}
     for rk in PR_RADII:
         rows = [mm["radii"][rk] for mm in maps.values() if rk in mm.get("radii", {})]
-        mean = lambda key: float(np.mean(v)) if (v := [r[key] for r in rows if r.get(key) is not None]) else None  # noqa: E731
-        out[rk] = {**{k: mean(k) for k in PR_MEANS}, **{k: sum(r.get(k) or 0 for r in rows) for k in PR_SUMS}}
+        values = {k: [r[k] for r in rows if r.get(k) is not None] for k in PR_MEANS}
+        out[rk] = {**{k: float(np.mean(v)) if v else None for k, v in values.items()},
+                   **{k: sum(r.get(k) or 0 for r in rows) for k in PR_SUMS}}
     return out
 
 
@@ -284,10 +285,10 @@ def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]
         n_un = (m["pr"].get("n_unmatched") or {}).get("mean")
         for rk in PR_RADII:
             pr = m["pr"].get(rk, {})
-            count = lambda k: f"{pr[k]['mean']:.0f}" if pr.get(k, {}).get("mean") is not None else ""  # noqa: E731
-            rows.append([m["method"], f"{rk} m", *(_pm(pr.get(k)) for k in PR_MEANS), count("pr_positives"),
-                         count("pr_accepted"), count("pr_true_positives"),
-                         count("pr_unmatched_accepted") + (f" (of {n_un:.0f})" if n_un is not None else "")])
+            counts = {k: f"{pr[k]['mean']:.0f}" if pr.get(k, {}).get("mean") is not None else "" for k in PR_SUMS}
+            rows.append([m["method"], f"{rk} m", *(_pm(pr.get(k)) for k in PR_MEANS), counts["pr_positives"],
+                         counts["pr_accepted"], counts["pr_true_positives"],
+                         counts["pr_unmatched_accepted"] + (f" (of {n_un:.0f})" if n_un is not None else "")])
     return columns, rows
 
 
