@@ -41,7 +41,8 @@ def compare(
 
     Writes <out>/compare.md and compare.json (Recall@1 and Recall@1 % at 2, 9, 18 m per map and
     mean, time to 95 % of the final Recall@1, spread over seeds, parameters, query latency, the
-    winner at each radius), recall_vs_time.png and recall_vs_radius.png.
+    winner at each radius, precision / recall / F1max over all queries, unmatched ones included),
+    recall_vs_time.png, recall_vs_radius.png and precision_recall.png.
     """
     from placecell.config import ConfigError, load_config
     from placecell.report import info, print_table
@@ -65,7 +66,7 @@ def compare(
     print_table(f"compare {out}: val queries, mean over maps", *main_table(result),
                 caption=provenance.describe(result["machine"]))
     print_table("Recall@1 by match radius", *radius_table(result), caption="\n".join(verdict_lines(result)))
-    info(f"wrote {out / 'compare.md'}, compare.json, recall_vs_time.png and recall_vs_radius.png")
+    info(f"wrote {out / 'compare.md'}, compare.json, recall_vs_time.png, recall_vs_radius.png and precision_recall.png")
     if result["errors"] or any(m["status"] != "done" for m in result["methods"]):
         info(f"[red]not everything is done:[/red] {', '.join(result['errors']) or 'see the status column'} "
              "(run again to retry)")
