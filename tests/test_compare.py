@@ -110,13 +110,21 @@ def test_unmatched_query_table_is_the_per_map_f1max_and_its_counts(compared: tup
             if f1:
                 assert f"| {m['method']} | {rk} m | {np.mean(f1):.3f} |" in md
         # the plotted curve pools every val query of every map, unmatched ones included
-        ret, _ = M.read_csv((folder / "retrievals.csv").read_text())
+        ret, meta = M.read_csv((folder / "retrievals.csv").read_text())
         val = ret.subset(np.array([q == "val" for q in ret.query_set]))
         curve = m["pr_curve"]
         assert curve["n_queries"] == len(val) and curve["n_unmatched"] == int((~val.matched.astype(bool)).sum())
         assert len(curve["precision"]) == len(curve["recall"]) > 0 and max(curve["recall"]) <= 1.0
         assert curve["f1max"] == pytest.approx(max(2 * p * r / (p + r) if p + r else 0.0
                                                    for p, r in zip(curve["precision"], curve["recall"])))
+        # the novelty bands partition the queries; matched queries reach their Recall@1 of metrics.json
+        bands = m["novelty"]
+        assert sum(b["queries"] for b in bands) == len(val) and bands[0]["queries"] == int(val.matched.sum())
+        assert bands[2]["top1_within_2"] in (0.0, None)  # no database scan within 2 m: never correct there
+        assert bands[3]["top1_within_18"] in (0.0, None)  # nor within 18 m
+        hit = M.hits(val.subset(val.matched.astype(bool)).dist(meta["distance"]), 1, 18.0).mean()
+        assert bands[0]["top1_within_18"] == pytest.approx(hit)
+    assert "By how new the place is" in md
 
 
 def test_snapshot_curve_and_time_to_95(compared: tuple[Path, dict]) -> None:

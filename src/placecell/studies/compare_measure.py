@@ -10,7 +10,8 @@
 * :func:`measure_latency` times single queries through the real path (load the scan, its eval view,
   embed or describe it, search the map's index) on a few hundred val queries;
 * :func:`radius_curve` recomputes Recall@1 at any radius from an evaluation's ``retrievals.csv``;
-  :func:`pooled_pr_curve` the precision–recall curve of its top-1 over all queries of all maps.
+  :func:`pooled_pr_curve` the precision–recall curve of its top-1 over all queries of all maps, and
+  :func:`novelty_bands` how the top-1 fares by the distance from the query to the database.
 
 Example::
 
@@ -138,17 +139,46 @@ def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val")
     The distance (cell centre or exact pose) is the one the evaluation used (the file's meta line);
     only matched queries count, as in metrics.json, so the values at the evaluated radii are equal to it.
     """
+    sub, meta = _read_set(csv_path, query_set)
+    sub = sub.subset(sub.matched.astype(bool))
+    dist, names = sub.dist(meta["distance"]), np.array(sub.map_name)
+    maps = {m: [M.recall(dist[names == m], 1, r) for r in radii] for m in sorted(set(sub.map_name))}
+    mean = [float(np.mean([v[i] for v in maps.values()])) if maps else None for i in range(len(radii))]
+    return {"radii": [float(r) for r in radii], "distance": meta["distance"], "maps": maps, "mean": mean}
+
+
+def _read_set(csv_path: Path, query_set: str) -> tuple[M.Retrievals, dict[str, Any]]:
     csv_path = Path(csv_path)
     try:
         ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
     except (OSError, ValueError) as exc:
         raise DataError(csv_path, f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
-    keep = np.array([s == query_set for s in ret.query_set], dtype=bool) & ret.matched.astype(bool)
-    sub = ret.subset(keep)
-    dist, names = sub.dist(meta["distance"]), np.array(sub.map_name)
-    maps = {m: [M.recall(dist[names == m], 1, r) for r in radii] for m in sorted(set(sub.map_name))}
-    mean = [float(np.mean([v[i] for v in maps.values()])) if maps else None for i in range(len(radii))]
-    return {"radii": [float(r) for r in radii], "distance": meta["distance"], "maps": maps, "mean": mean}
+    return ret.subset(np.array([s == query_set for s in ret.query_set], dtype=bool)), meta
+
+
+def novelty_bands(csv_path: Path, near: float = 2.0, far: float = 18.0, query_set: str = "val") -> list[dict[str, Any]]:
+    """How the top-1 fares by how new the query's place is, all maps pooled.
+
+    Bands: matched (the paper's queries); unmatched with a database scan within ``near``; unmatched
+    whose nearest database scan is ``near``–``far`` away; unmatched with none within ``far``. Per
+    band: the count, the fraction whose top-1 lies within ``near`` and within ``far``, and the
+    median top-1 score (what a loop-closure threshold has to separate).
+    """
+    sub, meta = _read_set(csv_path, query_set)
+    radii = list(sub.radii)
+    within = lambda r: sub.positives(meta["distance"])[:, radii.index(r)] > 0  # noqa: E731
+    matched, close, reach = sub.matched.astype(bool), within(near), within(far)
+    dist, top1 = sub.dist(meta["distance"]), sub.score[:, 0]
+    bands = [("matched", matched), (f"unmatched, a database scan within {near:g} m", ~matched & close),
+             (f"unmatched, nearest database scan {near:g}–{far:g} m", ~matched & ~close & reach),
+             (f"unmatched, none within {far:g} m", ~matched & ~reach)]
+    out = []
+    for name, mask in bands:
+        n = int(mask.sum())
+        rate = lambda r, mask=mask, n=n: float(M.hits(dist[mask], 1, r).mean()) if n else None  # noqa: E731
+        out.append({"band": name, "queries": n, f"top1_within_{near:g}": rate(near), f"top1_within_{far:g}": rate(far),
+                    "median_score": float(np.nanmedian(top1[mask])) if n and not np.isnan(top1[mask]).all() else None})
+    return out
 
 
 def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> dict[str, Any]:
@@ -158,12 +188,7 @@ def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> di
     :mod:`placecell.metrics_pr`. Pooling treats the maps as one drive, so its F1max differs from
     the per-map F1max that metrics.json averages (both are reported).
     """
-    csv_path = Path(csv_path)
-    try:
-        ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
-    except (OSError, ValueError) as exc:
-        raise DataError(csv_path, f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
-    sub = ret.subset(np.array([s == query_set for s in ret.query_set], dtype=bool))
+    sub, meta = _read_set(csv_path, query_set)
     j = list(sub.radii).index(radius)
     correct = M.hits(sub.dist(meta["distance"]), 1, radius)
     positives = int((sub.positives(meta["distance"])[:, j] > 0).sum())

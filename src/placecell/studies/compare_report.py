@@ -30,8 +30,8 @@ from placecell import __version__, plots
 from placecell.evaluate import json_safe
 from placecell.runs import RunDir, atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.compare_measure import (LATENCY_FILE, SNAPSHOT_EVALS, pooled_pr_curve, radius_curve,
-                                               time_to_fraction)
+from placecell.studies.compare_measure import (LATENCY_FILE, SNAPSHOT_EVALS, novelty_bands, pooled_pr_curve,
+                                               radius_curve, time_to_fraction)
 from placecell.studies.runner import EVAL_FOLDER, evaluated, read_json, run_folders, training_numbers
 from placecell.studies.sweep import duration, map_order, millions
 from placecell.summary import PERCENT_KEY, PERCENT_LABEL
@@ -150,6 +150,7 @@ def method_entry(method: str, encoder: str | None, objective: str | None, runs: 
         "status": "done" if done and len(done) == len(runs) else "partial" if done else runs[0]["status"],
         "runs": runs, **summary, "pr": pr,
         "pr_curve": pooled_pr_curve(pr_csv, float(FRACTION_RADIUS), QUERY_SET) if pr_csv else None,
+        "novelty": novelty_bands(pr_csv, float(PR_RADII[0]), float(PR_RADII[-1]), QUERY_SET) if pr_csv else [],
         "time_to_95_s": stats(r["time_to_95_s"] for r in done),
         "train_seconds": stats(r["train_seconds"] for r in done),
         "parameters": next((r["training"]["parameters"] for r in done), None),
@@ -292,6 +293,16 @@ def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]
     return columns, rows
 
 
+def novelty_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Per method (first seed, maps pooled) and novelty band: queries, top-1 within 2 and 18 m, median top-1 score."""
+    near, far = PR_RADII[0], PR_RADII[-1]
+    columns = ["method", "queries", "n", f"top-1 within {near} m", f"top-1 within {far} m", "median top-1 score"]
+    fmt = lambda v: "" if v is None else f"{v:.3f}"  # noqa: E731
+    return columns, [[m["method"] if i == 0 else "", b["band"], str(b["queries"]), fmt(b[f"top1_within_{near}"]),
+                      fmt(b[f"top1_within_{far}"]), fmt(b["median_score"])]
+                     for m in result["methods"] for i, b in enumerate(m.get("novelty") or [])]
+
+
 def verdict_lines(result: dict[str, Any]) -> list[str]:
     """'Who wins at each radius' and, per encoder, classification against contrastive, in words."""
     lines = []
@@ -345,6 +356,8 @@ def render_markdown(result: dict[str, Any]) -> str:
               "± std over seeds; the counts: at each map's F1max τ, summed over maps, mean over seeds. The plot "
               "pools the first seed's queries of all maps into one curve (its F1max in the legend).", "",
               *_md(*unmatched_table(result)), "![precision-recall](precision_recall.png)", "",
+              "By how new the place is (first seed, every map's queries pooled; the bands use the evaluation's "
+              "distance to the nearest database scan):", "", *_md(*novelty_table(result)),
               "## Recall@1 within 18 m against training time", "", "![Recall@1 vs training time](recall_vs_time.png)", ""]
     if result["errors"]:
         lines += ["## Failed", "", *(f"- {k}: {v}" for k, v in result["errors"].items()), ""]
