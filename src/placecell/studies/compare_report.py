@@ -296,7 +296,7 @@ def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]
 def novelty_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Per method (first seed, maps pooled) and novelty band: queries, top-1 within 2 and 18 m, median top-1 score."""
     near, far = PR_RADII[0], PR_RADII[-1]
-    columns = ["method", "queries", "n", f"top-1 within {near} m", f"top-1 within {far} m", "median top-1 score"]
+    columns = ["method", "queries: place", "n", f"top-1 within {near} m", f"top-1 within {far} m", "median top-1 score"]
     fmt = lambda v: "" if v is None else f"{v:.3f}"  # noqa: E731
     return columns, [[m["method"] if i == 0 else "", b["band"], str(b["queries"]), fmt(b[f"top1_within_{near}"]),
                       fmt(b[f"top1_within_{far}"]), fmt(b["median_score"])]
