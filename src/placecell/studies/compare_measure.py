@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -147,12 +148,21 @@ def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val")
     return {"radii": [float(r) for r in radii], "distance": meta["distance"], "maps": maps, "mean": mean}
 
 
-def _read_set(csv_path: Path, query_set: str) -> tuple[M.Retrievals, dict[str, Any]]:
-    csv_path = Path(csv_path)
+@lru_cache(maxsize=16)
+def _parsed(path: str, mtime_ns: int, size: int) -> tuple[M.Retrievals, dict[str, Any]]:
+    """A retrievals.csv parsed once per version of the file: the study's table is rebuilt after every step."""
     try:
-        ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
+        return M.read_csv(Path(path).read_text(encoding="utf-8"), path)
     except (OSError, ValueError) as exc:
-        raise DataError(csv_path, f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+        raise DataError(Path(path), f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+
+
+def _read_set(csv_path: Path, query_set: str) -> tuple[M.Retrievals, dict[str, Any]]:
+    try:
+        st = Path(csv_path).stat()
+    except OSError as exc:
+        raise DataError(Path(csv_path), f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+    ret, meta = _parsed(str(csv_path), st.st_mtime_ns, st.st_size)
     return ret.subset(np.array([s == query_set for s in ret.query_set], dtype=bool)), meta
 
 
