@@ -2,9 +2,8 @@
 
 An evaluation's figure is one query set, one line per map: recall against K, recall against the
 radius, and the precision–recall curve of the top-1 retrieval over the score threshold. A study's
-figure (:func:`recall_vs_time`, :func:`recall_vs_radius_methods`, :func:`precision_recall_methods`) is one
-line per method. Files are
-written atomically.
+figure (:func:`recall_vs_time`, :func:`recall_vs_radius_methods`, :func:`precision_recall_methods`)
+is one line per method. Files are written atomically.
 """
 
 from __future__ import annotations
