@@ -98,11 +98,15 @@ def precision_recall(ret: M.Retrievals, path: Path, radius: float, distance: str
         best = M.f1_max(sub.score[:, 0], correct, positives)
         ax.plot(curve["recall"], curve["precision"], marker=".", markersize=3,
                 label=f"{name} (F1max {best['f1max']:.2f})")
+    return _save_pr(plt, fig, ax, path, title or f"Precision-recall of top-1 within {radius:g} m")
+
+
+def _save_pr(plt, fig, ax, path: Path, title: str) -> Path:
     ax.set_xlabel("recall")
     ax.set_ylabel("precision")
     ax.set_xlim(0, 1.02)
     ax.set_ylim(0, 1.02)
-    ax.set_title(title or f"Precision-recall of top-1 within {radius:g} m")
+    ax.set_title(title)
     return _save(plt, fig, ax, path)
 
 
@@ -163,9 +167,4 @@ def precision_recall_methods(curves: dict[str, dict], path: Path, radius: float,
     for i, (method, c) in enumerate(curves.items()):
         ax.plot(c["recall"], c["precision"], color=_colour(i), marker=".", markersize=2,
                 label=f"{method} (F1max {c['f1max']:.2f}, n={c['n_queries']})")
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision")
-    ax.set_xlim(0, 1.02)
-    ax.set_ylim(0, 1.02)
-    ax.set_title(title or f"Precision-recall of top-1 within {radius:g} m, all maps pooled")
-    return _save(plt, fig, ax, path)
+    return _save_pr(plt, fig, ax, path, title or f"Precision-recall of top-1 within {radius:g} m, all maps pooled")
