@@ -190,6 +190,13 @@ class Retrievals:
     def positives(self, distance: str = "cell") -> np.ndarray:
         return self.positives_cell if distance == "cell" else self.positives_pose
 
+    def top1_pr_inputs(self, radius: float, distance: str = "cell") -> tuple[np.ndarray, np.ndarray, int]:
+        """What :func:`pr_curve` / :func:`f1_max` take at one evaluated radius: top-1 scores, whether
+        each top-1 lies within it, and the positives (queries with a database scan within it)."""
+        j = list(self.radii).index(radius)
+        top1 = self.score[:, 0] if len(self) else np.zeros(0)
+        return top1, hits(self.dist(distance), 1, radius), int((self.positives(distance)[:, j] > 0).sum())
+
 
 def k_needed(num_classes: int, db_sizes: Sequence[int], query_counts: Sequence[int],
              ks: Sequence[int] = FIXED_KS) -> int:
@@ -205,8 +212,7 @@ def map_metrics(ret: Retrievals, num_classes: int, distance: str = "cell", ks: S
     matched = ret.matched.astype(bool)
     k_q = k_one_percent_database(int(matched.sum()))
     ks = {**{str(k): int(k) for k in ks}, "1%cls": k_cls, "1%db": k_db, "1%q": k_q}
-    dist_all = ret.dist(distance)
-    dist, pos = dist_all[matched], ret.positives(distance)
+    dist, pos = ret.dist(distance)[matched], ret.positives(distance)
     out: dict = {
         "n_queries": int(matched.sum()), "n_unmatched": int((~matched).sum()), "db_size": db_size,
         "k": ks, "radii": {},
@@ -217,9 +223,8 @@ def map_metrics(ret: Retrievals, num_classes: int, distance: str = "cell", ks: S
             row[f"recall@{name}"] = recall(dist, k, r)
             chance = chance_recall(ret.db_size[matched], pos[matched, j], k)
             row[f"chance@{name}"] = float(np.mean(chance)) if len(chance) else float("nan")
-        correct = hits(dist_all, 1, r)
-        top1 = ret.score[:, 0] if len(ret) else np.zeros(0)
-        best = f1_max(top1, correct, int((pos[:, j] > 0).sum()))
+        top1, correct, positives = ret.top1_pr_inputs(r, distance)
+        best = f1_max(top1, correct, positives)
         best["unmatched_accepted"] = int(np.sum(~matched & (top1 >= best["threshold"])))  # NaN τ: none
         row.update({f"pr_{key}": v for key, v in best.items()})
         out["radii"][radius_key(r)] = row

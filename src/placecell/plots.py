@@ -90,12 +90,9 @@ def recall_vs_radius(ret: M.Retrievals, path: Path, k: int = 1, distance: str = 
 def precision_recall(ret: M.Retrievals, path: Path, radius: float, distance: str = "cell", title: str = "") -> Path:
     """Precision–recall of the top-1 retrieval over the score threshold, matched and unmatched queries."""
     plt, fig, ax = _figure()
-    j = list(ret.radii).index(radius)
     for name, sub in _by_map(ret, matched_only=False):
-        correct = M.hits(sub.dist(distance), 1, radius)
-        positives = int((sub.positives(distance)[:, j] > 0).sum())
-        curve = M.pr_curve(sub.score[:, 0], correct, positives)
-        best = M.f1_max(sub.score[:, 0], correct, positives)
+        inputs = sub.top1_pr_inputs(radius, distance)
+        curve, best = M.pr_curve(*inputs), M.f1_max(*inputs)
         ax.plot(curve["recall"], curve["precision"], marker=".", markersize=3,
                 label=f"{name} (F1max {best['f1max']:.2f})")
     return _save_pr(plt, fig, ax, path, title or f"Precision-recall of top-1 within {radius:g} m")

@@ -199,13 +199,10 @@ def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> di
     the per-map F1max that metrics.json averages (both are reported).
     """
     sub, meta = _read_set(csv_path, query_set)
-    j = list(sub.radii).index(radius)
-    correct = M.hits(sub.dist(meta["distance"]), 1, radius)
-    positives = int((sub.positives(meta["distance"])[:, j] > 0).sum())
-    curve = M.pr_curve(sub.score[:, 0], correct, positives)
-    best = M.f1_max(sub.score[:, 0], correct, positives)
+    inputs = sub.top1_pr_inputs(radius, meta["distance"])
+    curve, best = M.pr_curve(*inputs), M.f1_max(*inputs)
     return {"radius": float(radius), "distance": meta["distance"], "n_queries": len(sub),
-            "n_unmatched": int((~sub.matched.astype(bool)).sum()), "positives": positives,
+            "n_unmatched": int((~sub.matched.astype(bool)).sum()), "positives": inputs[2],
             "precision": curve["precision"].tolist(), "recall": curve["recall"].tolist(), "f1max": best["f1max"]}
 
 
