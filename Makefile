@@ -4,12 +4,12 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 DEVKIT_VENV ?= .venv-devkit
 
-.PHONY: demo test test-slow venv devkit bench clean
+.PHONY: demo test test-slow lint format docs venv devkit bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,docs]'
 	touch $@
 
 # The official nuscenes-devkit pins numpy<2, so it lives in its own venv (used only by the cross-check test).
@@ -24,13 +24,26 @@ devkit: $(DEVKIT_VENV)/.installed
 demo: venv
 	$(VENV)/bin/placecell demo
 
-test: venv devkit
+test: venv devkit lint
 	PLACECELL_DEVKIT_PYTHON=$(abspath $(DEVKIT_VENV))/bin/python OMP_NUM_THREADS=2 $(PY) -m pytest -q -m "not slow"
+
+# ruff, configured in pyproject.toml: lint and the formatter's check (`make format` applies it).
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: venv
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+# The docs site (mkdocs-material), built strict: a broken link or a page missing from the nav fails.
+docs: venv
+	$(VENV)/bin/mkdocs build --strict -d site
 
 test-slow: venv devkit
 	PLACECELL_DEVKIT_PYTHON=$(abspath $(DEVKIT_VENV))/bin/python $(PY) -m pytest -q -m slow
 
-# The speed benchmarks of BENCHMARKS.md (minutes each; the quality runs are `placecell bench ...`).
+# The speed benchmarks of docs/speed.md (minutes each; the quality runs are `placecell bench ...`).
 bench: venv
 	OMP_NUM_THREADS=1 $(PY) bench/bench_sensor.py --sweeps 200
 	$(PY) bench/bench_sim.py --profiles tiny,small
@@ -42,4 +55,4 @@ bench: venv
 	$(PY) bench/scale/bench_head.py
 
 clean:
-	rm -rf $(VENV) $(DEVKIT_VENV) build *.egg-info
+	rm -rf $(VENV) $(DEVKIT_VENV) build site *.egg-info

@@ -1,4 +1,5 @@
-"""Speed of φ lookups, neighbour tables and protocol splits at scale; prints one JSON object and a table.
+"""Speed of φ lookups, neighbour tables and protocol splits at scale;
+prints one JSON object and a table.
 
     .venv/bin/python bench/bench_labels.py [--classes 1000000] [--records 200000]
 
@@ -15,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from placecell.data.record import ScanRecord
-from placecell.labels import ClassSpace
-from placecell.protocols import make_split
-from placecell.report import print_table
+from placecell.console import print_table
+from placecell.data.base import ScanRecord
+from placecell.places.labels import ClassSpace
+from placecell.places.protocols import make_split
 
 
 def timed(fn):
@@ -30,9 +31,14 @@ def timed(fn):
 def random_space(n_classes: int, seed: int) -> ClassSpace:
     rng = np.random.default_rng(seed)
     side = int(np.sqrt(n_classes / 4 / 0.5)) + 1  # ~50 % of each map's square is occupied
-    cells = np.stack([rng.integers(-side // 2, side // 2, 2 * n_classes),
-                      rng.integers(-side // 2, side // 2, 2 * n_classes),
-                      rng.integers(0, 4, 2 * n_classes)], axis=1)
+    cells = np.stack(
+        [
+            rng.integers(-side // 2, side // 2, 2 * n_classes),
+            rng.integers(-side // 2, side // 2, 2 * n_classes),
+            rng.integers(0, 4, 2 * n_classes),
+        ],
+        axis=1,
+    )
     cells = np.unique(cells, axis=0)
     cells = cells[np.sort(rng.choice(len(cells), size=min(n_classes, len(cells)), replace=False))]
     return ClassSpace(1.0, ["m0", "m1", "m2", "m3"], cells)
@@ -44,9 +50,20 @@ def random_records(n: int, seed: int) -> list[ScanRecord]:
     maps = rng.integers(0, 4, n)
     ts = rng.permutation(n) * 500_000
     test = rng.random(n) < 0.1
-    return [ScanRecord(f"t{i}", f"m{maps[i]}", f"scene{ts[i] // 20_000_000}", int(ts[i]), float(xy[i, 0]),
-                       float(xy[i, 1]), 0.0, Path(f"{i}.bin"), split="test" if test[i] else "trainval")
-            for i in range(n)]
+    return [
+        ScanRecord(
+            f"t{i}",
+            f"m{maps[i]}",
+            f"scene{ts[i] // 20_000_000}",
+            int(ts[i]),
+            float(xy[i, 0]),
+            float(xy[i, 1]),
+            0.0,
+            Path(f"{i}.bin"),
+            split="test" if test[i] else "trainval",
+        )
+        for i in range(n)
+    ]
 
 
 def main() -> None:
@@ -77,7 +94,9 @@ def main() -> None:
         "split_lcpr_s": round(t_lcpr, 3),
         "record_classes": sp.num_classes,
     }
-    print_table("labels / protocols speed", ["measure", "value"], [[k, v] for k, v in result.items()])
+    print_table(
+        "labels / protocols speed", ["measure", "value"], [[k, v] for k, v in result.items()]
+    )
     print(json.dumps(result))
 
 

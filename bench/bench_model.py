@@ -27,16 +27,22 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("COLUMNS", "150")  # before rich's console exists: keep the table whole in logs
+os.environ.setdefault(
+    "COLUMNS", "150"
+)  # before rich's console exists: keep the table whole in logs
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from placecell.augment import AugmentConfig, eval_view, train_view  # noqa: E402
+from placecell.augment import eval_view, train_view
+from placecell.config import (
+    AugmentConfig,  # noqa: E402
+    ModelConfig,  # noqa: E402
+)
+from placecell.console import print_table, track  # noqa: E402
 from placecell.losses import MaskedCrossEntropy  # noqa: E402
-from placecell.models import ModelConfig, build_model, count_parameters  # noqa: E402
+from placecell.models import build_model, count_parameters
 from placecell.models.sampling import ball_query, farthest_point_sample, index_points  # noqa: E402
-from placecell.report import print_table, track  # noqa: E402
 from placecell.runs import atomic_write_text
 
 NUM_CLASSES = 17061
@@ -46,7 +52,9 @@ GOALS = {  # samples/s on 2 threads, ms per query
 }
 
 
-def synthetic_scan(rng: np.random.Generator, height: float = 1.84, max_range: float = 70.0) -> np.ndarray:
+def synthetic_scan(
+    rng: np.random.Generator, height: float = 1.84, max_range: float = 70.0
+) -> np.ndarray:
     """(N, 5) float32 x, y, z, intensity, ring of an HDL-32E-like sweep down a street of boxes."""
     beams, steps = 32, 1084
     elev = np.deg2rad(np.linspace(-30.67, 10.67, beams))
@@ -58,7 +66,12 @@ def synthetic_scan(rng: np.random.Generator, height: float = 1.84, max_range: fl
     for side in (-1, 1):  # two rows of buildings with gaps and set-backs
         x = -90.0
         while x < 90:
-            w, back, depth, h = rng.uniform(8, 30), rng.uniform(7, 14), rng.uniform(8, 20), rng.uniform(5, 25)
+            w, back, depth, h = (
+                rng.uniform(8, 30),
+                rng.uniform(7, 14),
+                rng.uniform(8, 20),
+                rng.uniform(5, 25),
+            )
             y0, y1 = sorted((side * back, side * (back + depth)))
             boxes.append((x, y0, -height, x + w, y1, h - height))
             x += w + rng.uniform(0, 6)
@@ -67,7 +80,9 @@ def synthetic_scan(rng: np.random.Generator, height: float = 1.84, max_range: fl
         boxes.append((cx - 2.2, cy - 0.9, -height, cx + 2.2, cy + 0.9, 1.5 - height))
     for _ in range(int(rng.integers(6, 20))):  # poles
         cx, cy = rng.uniform(-60, 60), rng.choice([-1, 1]) * rng.uniform(6, 7.5)
-        boxes.append((cx - 0.15, cy - 0.15, -height, cx + 0.15, cy + 0.15, rng.uniform(3, 8) - height))
+        boxes.append(
+            (cx - 0.15, cy - 0.15, -height, cx + 0.15, cy + 0.15, rng.uniform(3, 8) - height)
+        )
     lo, hi = np.array(boxes)[:, :3], np.array(boxes)[:, 3:]
     with np.errstate(divide="ignore", invalid="ignore"):  # ray-box slabs
         inv = 1.0 / d
@@ -104,7 +119,9 @@ def _sampling_ms(model: torch.nn.Module, points: torch.Tensor, device: torch.dev
     return (time.perf_counter() - start) * 1e3
 
 
-def _latency_ms(model: torch.nn.Module, query: torch.Tensor, device: torch.device, amp: bool) -> list[float]:
+def _latency_ms(
+    model: torch.nn.Module, query: torch.Tensor, device: torch.device, amp: bool
+) -> list[float]:
     """Wall milliseconds of 200 single-scan embeddings (after 10 warm-up runs)."""
     out = []
     with torch.inference_mode(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
@@ -129,7 +146,9 @@ def run_case(
     t0 = time.perf_counter()
     views = [train_view(scans[i % len(scans)], aug, rng) for i in range(batch * 2)]
     augment_ms = (time.perf_counter() - t0) * 1e3 / len(views)
-    batches = [torch.from_numpy(np.stack(views[i * batch : (i + 1) * batch])).to(device) for i in range(2)]
+    batches = [
+        torch.from_numpy(np.stack(views[i * batch : (i + 1) * batch])).to(device) for i in range(2)
+    ]
     labels = torch.from_numpy(rng.integers(0, NUM_CLASSES, size=batch)).to(device)
     neighbours = torch.from_numpy(rng.integers(-1, NUM_CLASSES, size=(NUM_CLASSES, 8)))
     model = build_model(ModelConfig(preset=preset), NUM_CLASSES, seed=seed).to(device)
@@ -204,7 +223,9 @@ def run_case(
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--cases", default="paper,lite", help="comma-separated presets")
     p.add_argument("--precisions", default="fp32,bf16", help="fp32 and/or bf16 (autocast)")
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
@@ -214,15 +235,23 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
-    p.add_argument("--one", default=None, help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    p.add_argument(
+        "--one", default=None, help=argparse.SUPPRESS
+    )  # internal: run one case, print JSON
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    device = args.device if args.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
+    device = (
+        args.device if args.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")
+    )
 
     if args.one:
         preset, precision = args.one.split(":")
         steps = args.steps or (3 if preset == "paper" and device == "cpu" else 10)
-        print(json.dumps(run_case(preset, device, precision, args.batch, steps, args.warmup, args.seed)))
+        print(
+            json.dumps(
+                run_case(preset, device, precision, args.batch, steps, args.warmup, args.seed)
+            )
+        )
         return
 
     results = []
@@ -247,21 +276,43 @@ def main() -> None:
         )
     print_table(
         f"place model on {device}, {args.threads} threads, batch {args.batch}",
-        ["case", "samples/s", "best", "CPU ms/smp", "FPS+ball ms", "peak MiB", "p50 ms", "p95 ms", "1-thr p50", "load"],
         [
-            [f"{r['preset']} {r['precision']}", r["samples_per_s"], r["samples_per_s_best"],
-             r["cpu_s_per_sample"] * 1e3, r["sampling_ms_per_batch"], round(r["peak_mem_mib"]),
-             r["latency_p50_ms"], r["latency_p95_ms"], r["latency_1thread_p50_ms"], r["load_avg_1min"]]  # fmt: skip
+            "case",
+            "samples/s",
+            "best",
+            "CPU ms/smp",
+            "FPS+ball ms",
+            "peak MiB",
+            "p50 ms",
+            "p95 ms",
+            "1-thr p50",
+            "load",
+        ],
+        [
+            [
+                f"{r['preset']} {r['precision']}",
+                r["samples_per_s"],
+                r["samples_per_s_best"],
+                r["cpu_s_per_sample"] * 1e3,
+                r["sampling_ms_per_batch"],
+                round(r["peak_mem_mib"]),
+                r["latency_p50_ms"],
+                r["latency_p95_ms"],
+                r["latency_1thread_p50_ms"],
+                r["load_avg_1min"],
+            ]  # fmt: skip
             for r in results
         ],
         caption=(
-            "samples/s from the median step (best: fastest); CPU ms/smp: process CPU time per sample, "
-            "which a busy machine inflates less than wall time; FPS+ball: sampling of one batch; p50/p95: "
-            "one-scan query latency (1-thr: with one thread); goals (2 threads): paper 8/s & 50 ms, "
-            "lite 40/s & 10 ms; load: 1-min load average"
+            "samples/s from the median step (best: fastest); CPU ms/smp: process CPU time per "
+            "sample, which a busy machine inflates less than wall time; FPS+ball: sampling of one "
+            "batch; p50/p95: one-scan query latency (1-thr: with one thread); goals (2 threads): "
+            "paper 8/s & 50 ms, lite 40/s & 10 ms; load: 1-min load average"
         ),
     )
-    blob = json.dumps({"bench": "model", "device": device, "threads": args.threads, "cases": results})
+    blob = json.dumps(
+        {"bench": "model", "device": device, "threads": args.threads, "cases": results}
+    )
     if args.out:
         atomic_write_text(args.out, blob + "\n")
     print(blob)

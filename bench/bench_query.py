@@ -1,4 +1,5 @@
-"""Query latency: one scan loaded, eval-decimated, embedded and searched (batch 1); prints JSON and a table.
+"""Query latency: one scan loaded, eval-decimated, embedded and searched (batch 1);
+prints JSON and a table.
 
     .venv/bin/python bench/bench_query.py [--queries 200] [--db 17061] [--threads 2] [--presets paper lite]
 
@@ -23,13 +24,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from placecell.augment import AugmentConfig, eval_view
+from placecell.augment import eval_view
+from placecell.config import AugmentConfig, ModelConfig
+from placecell.console import print_table
+from placecell.data.base import ScanRecord
 from placecell.data.points import load_points
-from placecell.data.record import ScanRecord
-from placecell.index import PlaceIndex
-from placecell.labels import ClassSpace
-from placecell.models import ModelConfig, build_model
-from placecell.report import print_table
+from placecell.evaluation.index import PlaceIndex
+from placecell.models import build_model
+from placecell.places.labels import ClassSpace
 
 GOAL_MS = {"paper": 50.0, "lite": 10.0}
 
@@ -39,8 +41,16 @@ def fake_sweep(rng: np.random.Generator, n: int = 34_000) -> np.ndarray:
     az = rng.uniform(-np.pi, np.pi, n)
     el = np.deg2rad(rng.integers(0, 32, n) * (41.34 / 31) - 30.67)
     r = rng.uniform(2, 70, n)
-    pts = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el),
-                    rng.uniform(0, 255, n), rng.integers(0, 32, n)], axis=1)
+    pts = np.stack(
+        [
+            r * np.cos(el) * np.cos(az),
+            r * np.cos(el) * np.sin(az),
+            r * np.sin(el),
+            rng.uniform(0, 255, n),
+            rng.integers(0, 32, n),
+        ],
+        axis=1,
+    )
     return pts.astype(np.float32)
 
 
@@ -48,9 +58,13 @@ def database(n: int, dim: int, rng: np.random.Generator, kind: str) -> PlaceInde
     vecs = rng.normal(size=(n, dim)).astype(np.float32)
     vecs /= np.linalg.norm(vecs, axis=1, keepdims=True)
     xy = rng.uniform(0, 2000, (n, 2))
-    recs = [ScanRecord(f"db{i}", "bench-map", "s", i, float(xy[i, 0]), float(xy[i, 1]), 0.0, Path("x"))
-            for i in range(n)]
-    return PlaceIndex.build(vecs, recs, ClassSpace.from_records(recs), model_checksum="bench", kind=kind)
+    recs = [
+        ScanRecord(f"db{i}", "bench-map", "s", i, float(xy[i, 0]), float(xy[i, 1]), 0.0, Path("x"))
+        for i in range(n)
+    ]
+    return PlaceIndex.build(
+        vecs, recs, ClassSpace.from_records(recs), model_checksum="bench", kind=kind
+    )
 
 
 def pct(values: list[float], q: float) -> float:
@@ -80,11 +94,20 @@ def run(preset: str, kind: str, files: list[Path], db_size: int, warmup: int) ->
             if i >= warmup:
                 for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)):
                     parts[key].append(dt)
-    out = {"preset": preset, "index": kind, "dim": dim, "db_size": db_size, "points_in": aug.points_per_sample,
-           "index_build_s": round(build_s, 2), "queries": len(files)}
+    out = {
+        "preset": preset,
+        "index": kind,
+        "dim": dim,
+        "db_size": db_size,
+        "points_in": aug.points_per_sample,
+        "index_build_s": round(build_s, 2),
+        "queries": len(files),
+    }
     for key, vals in parts.items():
         out[f"{key}_p50_ms"], out[f"{key}_p95_ms"] = pct(vals, 50), pct(vals, 95)
-    out["total_min_ms"] = pct(parts["total"], 0)  # the least-disturbed query: a floor on a shared machine
+    out["total_min_ms"] = pct(
+        parts["total"], 0
+    )  # the least-disturbed query: a floor on a shared machine
     out["goal_ms"] = GOAL_MS.get(preset)
     out["meets_goal_p50"] = out["goal_ms"] is not None and out["total_p50_ms"] <= out["goal_ms"]
     return out
@@ -112,14 +135,39 @@ def main() -> None:
             fake_sweep(rng).tofile(path)
             files.append(path)
         rows = [run(p, k, files, args.db, args.warmup) for p in args.presets for k in args.kinds]
-    result = {"threads": args.threads, "cpu": platform.processor() or platform.machine(),
-              "load_average_1m": {"start": load_start, "end": os.getloadavg()[0]},
-              "torch": torch.__version__, "faiss": faiss.__version__, "results": rows}
+    result = {
+        "threads": args.threads,
+        "cpu": platform.processor() or platform.machine(),
+        "load_average_1m": {"start": load_start, "end": os.getloadavg()[0]},
+        "torch": torch.__version__,
+        "faiss": faiss.__version__,
+        "results": rows,
+    }
     print_table(
         f"query latency, ms (batch 1, {args.threads} threads, database {args.db:,})",
-        ["preset", "index", "embed p50", "search p50", "total p50", "total p95", "total min", "goal"],
-        [[r["preset"], r["index"], r["embed_p50_ms"], r["search_p50_ms"], r["total_p50_ms"], r["total_p95_ms"],
-          r["total_min_ms"], r["goal_ms"]] for r in rows],
+        [
+            "preset",
+            "index",
+            "embed p50",
+            "search p50",
+            "total p50",
+            "total p95",
+            "total min",
+            "goal",
+        ],
+        [
+            [
+                r["preset"],
+                r["index"],
+                r["embed_p50_ms"],
+                r["search_p50_ms"],
+                r["total_p50_ms"],
+                r["total_p95_ms"],
+                r["total_min_ms"],
+                r["goal_ms"],
+            ]
+            for r in rows
+        ],
     )
     print(json.dumps(result, indent=2))
 

@@ -1,11 +1,12 @@
-"""Scan Context speed: descriptor time per scan and search time per query over a 5,000-scan database.
+"""Scan Context speed: descriptor time per scan and search time per query over a
+5,000-scan database.
 
 The scans are real simulator sweeps (Embree ray casting, full-resolution HDL-32E, ~30k points) at
 random places and headings on the roads of one simulated map (``small`` profile, Boston layout),
 so the ring keys and column statistics look like real data. Queries are re-scans on a *later log
-date* (other parked cars, grown trees) about 1 m (per axis) from a database scan, at a random heading. Next
-to the timings it prints Recall@1 at 5 and 10 m and the median yaw error of the matched shift —
-sanity checks of the baseline on simulated streets, not benchmark results.
+date* (other parked cars, grown trees) about 1 m (per axis) from a database scan, at a random
+heading. Next to the timings it prints Recall@1 at 5 and 10 m and the median yaw error of the
+matched shift — sanity checks of the baseline on simulated streets, not benchmark results.
 
 Prints a table, then one JSON line on stdout (``--out`` also writes it, atomically).
 
@@ -21,7 +22,7 @@ import time
 import numpy as np
 
 from placecell.baselines import ScanContext, ScanContextDatabase
-from placecell.report import print_table, track
+from placecell.console import print_table, track
 from placecell.sim.profiles import get_profile
 from placecell.sim.raycast import Raycaster
 from placecell.sim.roads import point_at
@@ -32,7 +33,8 @@ LOCATION = "boston-seaport"
 
 
 def road_poses(world: World, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, 4) x, y, z, yaw: random places on the road centre lines (length-weighted), random heading."""
+    """(n, 4) x, y, z, yaw: random places on the road centre lines
+    (length-weighted), random heading."""
     roads = world.network.roads
     lengths = np.array([r.length for r in roads])
     pick = rng.choice(len(roads), size=n, p=lengths / lengths.sum())
@@ -45,15 +47,23 @@ def road_poses(world: World, n: int, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def sweeps(rc: Raycaster, poses: np.ndarray, rng: np.random.Generator, what: str) -> list[np.ndarray]:
+def sweeps(
+    rc: Raycaster, poses: np.ndarray, rng: np.random.Generator, what: str
+) -> list[np.ndarray]:
     sensor = HDL32E()
-    return [sensor.sweep(rc, sensor_to_map(pose_matrix(p[:3], yaw_to_quat(p[3]))), rng)
-            for p in track(poses, what, unit="sweeps")]
+    return [
+        sensor.sweep(rc, sensor_to_map(pose_matrix(p[:3], yaw_to_quat(p[3]))), rng)
+        for p in track(poses, what, unit="sweeps")
+    ]
 
 
 def ms(values: list[float]) -> dict[str, float]:
     a = np.asarray(values) * 1e3
-    return {"mean_ms": float(a.mean()), "p50_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95))}
+    return {
+        "mean_ms": float(a.mean()),
+        "p50_ms": float(np.median(a)),
+        "p95_ms": float(np.percentile(a, 95)),
+    }
 
 
 def main() -> None:
@@ -69,7 +79,10 @@ def main() -> None:
 
     t0 = time.perf_counter()
     world = World(LOCATION, get_profile(args.profile).maps[LOCATION], args.seed)
-    rc_db, rc_q = Raycaster(world.static_mesh(0)), Raycaster(world.static_mesh(len(world.dates) - 1))
+    rc_db, rc_q = (
+        Raycaster(world.static_mesh(0)),
+        Raycaster(world.static_mesh(len(world.dates) - 1)),
+    )
     world_s = time.perf_counter() - t0
     db_poses = road_poses(world, args.n, rng)
     q_src = rng.choice(args.n, size=args.queries, replace=False)
@@ -89,12 +102,16 @@ def main() -> None:
         t = time.perf_counter()
         descs.append(sc.describe(pts))
         describe_s.append(time.perf_counter() - t)
-    db_desc, q_desc = np.stack(descs[: args.n]), np.stack(descs[args.n:])
+    db_desc, q_desc = np.stack(descs[: args.n]), np.stack(descs[args.n :])
     t = time.perf_counter()
     db = ScanContextDatabase(db_desc, sc)
     build_s = time.perf_counter() - t
 
-    single_s, top1, shift = [], np.zeros(args.queries, dtype=np.int64), np.zeros(args.queries, dtype=np.int64)
+    single_s, top1, shift = (
+        [],
+        np.zeros(args.queries, dtype=np.int64),
+        np.zeros(args.queries, dtype=np.int64),
+    )
     for i in track(range(args.queries), "search", unit="queries"):
         t = time.perf_counter()
         res = db.search(q_desc[i], k=1)
@@ -109,28 +126,55 @@ def main() -> None:
     yaw_err = np.abs(np.angle(np.exp(1j * (-np.asarray(sc.yaw(shift)) - true_rel))))
     ok5 = err <= 5.0
     result = {
-        "bench": "scan_context", "database": args.n, "queries": args.queries, "k": args.k,
-        "candidates": sc.candidates, "descriptor": list(sc.shape), "max_range_m": sc.max_range,
+        "bench": "scan_context",
+        "database": args.n,
+        "queries": args.queries,
+        "k": args.k,
+        "candidates": sc.candidates,
+        "descriptor": list(sc.shape),
+        "max_range_m": sc.max_range,
         "points_per_scan": float(np.mean([len(p) for p in db_scans])),
-        "describe": ms(describe_s), "search_k1": ms(single_s),
-        "search_many_ms_per_query": batch_s * 1e3, "database_build_ms": build_s * 1e3,
-        "sim_sweep_ms": sweep_s * 1e3, "world_build_s": world_s,
-        "recall@1_5m": float(ok5.mean()), "recall@1_10m": float((err <= 10.0).mean()),
-        "recall@k_5m": float((np.linalg.norm(db_poses[batch.rows, :2] - q_poses[:, None, :2], axis=2) <= 5.0)
-                              .any(axis=1).mean()),
-        "median_yaw_error_deg_matched": float(np.degrees(np.median(yaw_err[ok5]))) if ok5.any() else None,
-        "threads": threads, "profile": args.profile, "seed": args.seed,
+        "describe": ms(describe_s),
+        "search_k1": ms(single_s),
+        "search_many_ms_per_query": batch_s * 1e3,
+        "database_build_ms": build_s * 1e3,
+        "sim_sweep_ms": sweep_s * 1e3,
+        "world_build_s": world_s,
+        "recall@1_5m": float(ok5.mean()),
+        "recall@1_10m": float((err <= 10.0).mean()),
+        "recall@k_5m": float(
+            (np.linalg.norm(db_poses[batch.rows, :2] - q_poses[:, None, :2], axis=2) <= 5.0)
+            .any(axis=1)
+            .mean()
+        ),
+        "median_yaw_error_deg_matched": float(np.degrees(np.median(yaw_err[ok5])))
+        if ok5.any()
+        else None,
+        "threads": threads,
+        "profile": args.profile,
+        "seed": args.seed,
     }
-    print_table(f"Scan Context, {args.n:,} database scans", ["measure", "value"], [
-        ["points per scan", round(result["points_per_scan"])],
-        ["describe (ms/scan, mean / p95)", f"{result['describe']['mean_ms']:.2f} / {result['describe']['p95_ms']:.2f}"],
-        ["search k=1 (ms/query, mean / p95)", f"{result['search_k1']['mean_ms']:.2f} / {result['search_k1']['p95_ms']:.2f}"],
-        [f"search_many k={args.k} (ms/query)", round(batch_s * 1e3, 3)],
-        ["database build (ms)", round(build_s * 1e3, 2)],
-        ["Recall@1 5 m / 10 m", f"{result['recall@1_5m']:.3f} / {result['recall@1_10m']:.3f}"],
-        [f"Recall@{args.k} 5 m", result["recall@k_5m"]],
-        ["median yaw error, matched (deg)", result["median_yaw_error_deg_matched"]],
-    ], caption="simulated sweeps; queries on a later log date, ~1 m off, random heading")
+    print_table(
+        f"Scan Context, {args.n:,} database scans",
+        ["measure", "value"],
+        [
+            ["points per scan", round(result["points_per_scan"])],
+            [
+                "describe (ms/scan, mean / p95)",
+                f"{result['describe']['mean_ms']:.2f} / {result['describe']['p95_ms']:.2f}",
+            ],
+            [
+                "search k=1 (ms/query, mean / p95)",
+                f"{result['search_k1']['mean_ms']:.2f} / {result['search_k1']['p95_ms']:.2f}",
+            ],
+            [f"search_many k={args.k} (ms/query)", round(batch_s * 1e3, 3)],
+            ["database build (ms)", round(build_s * 1e3, 2)],
+            ["Recall@1 5 m / 10 m", f"{result['recall@1_5m']:.3f} / {result['recall@1_10m']:.3f}"],
+            [f"Recall@{args.k} 5 m", result["recall@k_5m"]],
+            ["median yaw error, matched (deg)", result["median_yaw_error_deg_matched"]],
+        ],
+        caption="simulated sweeps; queries on a later log date, ~1 m off, random heading",
+    )
     text = json.dumps(result)
     if args.out:
         from placecell.runs import atomic_write_text

@@ -17,10 +17,26 @@ import time
 
 import numpy as np
 
-from placecell.report import print_table, track
+from placecell.console import print_table, track
 from placecell.sim.meshes import (
-    ASPHALT, BARK, BRICK, CAR_PAINT, CONCRETE, FOLIAGE, GLASS, GRASS, METAL, PLASTER, SIDEWALK,
-    SIGN, Mesh, box, cylinder, ellipsoid, heightfield, prism,
+    ASPHALT,
+    BARK,
+    BRICK,
+    CAR_PAINT,
+    CONCRETE,
+    FOLIAGE,
+    GLASS,
+    GRASS,
+    METAL,
+    PLASTER,
+    SIDEWALK,
+    SIGN,
+    Mesh,
+    box,
+    cylinder,
+    ellipsoid,
+    heightfield,
+    prism,
 )
 from placecell.sim.raycast import Raycaster
 from placecell.sim.sensor import HDL32E, pose_matrix, sensor_to_map, yaw_to_quat
@@ -66,24 +82,41 @@ def city(seed: int) -> Mesh:
                 parts.append(prism(footprint(rng, cx, cy, w, d), z0, h, mat, CONCRETE))
                 side = -1 if k < 4 else 1
                 for f in range(int(h // 3.2)):
-                    parts.append(box((cx, cy + side * (d / 2 + 0.6)), z0 + 3 + 3.2 * f,
-                                     (w * 0.5, 1.2, 0.2), 0.0, CONCRETE))
+                    parts.append(
+                        box(
+                            (cx, cy + side * (d / 2 + 0.6)),
+                            z0 + 3 + 3.2 * f,
+                            (w * 0.5, 1.2, 0.2),
+                            0.0,
+                            CONCRETE,
+                        )
+                    )
             for _ in range(4):  # trees in the courtyard
                 tx, ty = x0 + rng.uniform(10, 70), y0 + rng.uniform(30, 50)
                 tz = float(terrain_z(tx, ty))
-                parts += [cylinder((tx, ty), tz, 0.2, 3.0, BARK),
-                          ellipsoid((tx, ty, tz + 4.5), (2.5, 2.5, 2.2), FOLIAGE)]
+                parts += [
+                    cylinder((tx, ty), tz, 0.2, 3.0, BARK),
+                    ellipsoid((tx, ty, tz + 4.5), (2.5, 2.5, 2.2), FOLIAGE),
+                ]
             for s in range(8):  # street trees, poles, signs and parked cars on the block's street
                 px, py = x0 + 5 + s * 10, y0 - 1.5
                 pz = float(terrain_z(px, py))
                 parts.append(cylinder((px, py), pz, 0.12, 7.0, METAL, segments=8))
-                parts.append(ellipsoid((px + 5, py, pz + 5.5), (2.0, 2.0, 2.0), FOLIAGE,
-                                       rings=5, segments=8))
+                parts.append(
+                    ellipsoid((px + 5, py, pz + 5.5), (2.0, 2.0, 2.0), FOLIAGE, rings=5, segments=8)
+                )
                 parts.append(box((px, py - 0.3), pz + 2.2, (0.05, 0.6, 0.6), 0.0, SIGN))
                 parts.append(box((px + 2, y0 - 3.5), pz, (4.3, 1.8, 1.4), 0.0, CAR_PAINT))
                 parts.append(box((px + 1.8, y0 - 3.5), pz + 1.4, (2.2, 1.6, 0.6), 0.0, GLASS))
-            parts.append(box((x0 + BLOCK / 2, y0 - 0.5), float(terrain_z(x0, y0)),
-                             (BLOCK, 1.0, 0.15), 0.0, SIDEWALK))
+            parts.append(
+                box(
+                    (x0 + BLOCK / 2, y0 - 0.5),
+                    float(terrain_z(x0, y0)),
+                    (BLOCK, 1.0, 0.15),
+                    0.0,
+                    SIDEWALK,
+                )
+            )
     return Mesh.merge(parts)
 
 
@@ -93,8 +126,10 @@ def traffic(rng: np.random.Generator, x: float, y: float, n: int = 40) -> Mesh:
     for _ in range(n):
         cx, cy, yaw = x + rng.uniform(-70, 70), y + rng.uniform(-8, 8), rng.uniform(-0.1, 0.1)
         z = float(terrain_z(cx, cy))
-        parts += [box((cx, cy), z + 0.3, (4.4, 1.8, 0.9), yaw, CAR_PAINT),
-                  box((cx - 0.2, cy), z + 1.2, (2.4, 1.6, 0.5), yaw, GLASS)]
+        parts += [
+            box((cx, cy), z + 0.3, (4.4, 1.8, 0.9), yaw, CAR_PAINT),
+            box((cx - 0.2, cy), z + 1.2, (2.4, 1.6, 0.5), yaw, GLASS),
+        ]
         px, py = x + rng.uniform(-70, 70), y + rng.choice([-1, 1]) * rng.uniform(11, 14)
         parts.append(cylinder((px, py), float(terrain_z(px, py)), 0.25, 1.75, CONCRETE, segments=8))
     return Mesh.merge(parts)

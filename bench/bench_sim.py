@@ -19,7 +19,7 @@ from pathlib import Path
 
 import typer
 
-from placecell.report import print_table
+from placecell.console import print_table
 from placecell.sim.profiles import get_profile
 from placecell.sim.simulate import read_marker, simulate
 
@@ -36,14 +36,19 @@ def bench_profile(name: str, seed: int, out: Path, workers: int | None, sweeps: 
     marker = read_marker(root) or {}
     kf = marker.get("keyframes", {})
     return {
-        "profile": name, "seed": seed, "sweeps_on": sweeps, "workers": workers,
+        "profile": name,
+        "seed": seed,
+        "sweeps_on": sweeps,
+        "workers": workers,
         "seconds": round(seconds, 2),
         "keyframes_trainval": sum(c["trainval"] for c in kf.values()),
         "keyframes_test": sum(c["test"] for c in kf.values()),
         "sweeps": marker.get("sweeps_written", 0),
         "sweeps_per_s": round(marker.get("sweeps_written", 0) / seconds, 2),
         "mrays_per_s": round(marker.get("rays", 0) / seconds / 1e6, 3),
-        "points_per_sweep": round(marker.get("points", 0) / max(marker.get("sweeps_written", 1), 1)),
+        "points_per_sweep": round(
+            marker.get("points", 0) / max(marker.get("sweeps_written", 1), 1)
+        ),
         "n_azimuth": get_profile(name).n_azimuth,
         "bytes_on_disk": _disk_bytes(root),
     }
@@ -71,10 +76,24 @@ def main(
         if keep is None:
             shutil.rmtree(base, ignore_errors=True)
     cols = ["profile", "seconds", "keyframes", "sweeps/s", "Mrays/s", "points/sweep", "GB on disk"]
-    rows = [[r["profile"], r["seconds"], r["keyframes_trainval"] + r["keyframes_test"], r["sweeps_per_s"],
-             r["mrays_per_s"], r["points_per_sweep"], round(r["bytes_on_disk"] / 1e9, 3)] for r in results]
-    print_table("placecell simulate", cols, rows,
-                caption=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
+    rows = [
+        [
+            r["profile"],
+            r["seconds"],
+            r["keyframes_trainval"] + r["keyframes_test"],
+            r["sweeps_per_s"],
+            r["mrays_per_s"],
+            r["points_per_sweep"],
+            round(r["bytes_on_disk"] / 1e9, 3),
+        ]
+        for r in results
+    ]
+    print_table(
+        "placecell simulate",
+        cols,
+        rows,
+        caption=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+    )
     print(json.dumps({"benchmark": "simulate", "cpus": os.cpu_count(), "results": results}))
 
 

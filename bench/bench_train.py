@@ -1,9 +1,10 @@
-"""End-to-end training throughput and peak memory per model preset; prints one JSON object and a table.
+"""End-to-end training throughput and peak memory per model preset;
+prints one JSON object and a table.
 
     .venv/bin/python bench/bench_train.py [--dataroot DIR | --world synthetic|tiny] [--threads 2]
                                           [--presets paper lite] [--epochs 2]
 
-Each preset runs :func:`placecell.train.train` from its ``configs/<preset>.yaml`` (CPU, ``--threads``
+Each preset runs :func:`placecell.training.loop.train` from its preset (CPU, ``--threads``
 torch threads, one loader worker, no validation) for ``--epochs`` epochs in a fresh
 subprocess, so that peak RSS is the preset's own. Samples/s counts everything a training step
 costs: reading the scan files, decimation and augmentation in the worker, collation, forward,
@@ -43,30 +44,51 @@ def synthetic_world(root: Path, scans: int = 256, points: int = 34_000, seed: in
         a = 2 * math.pi * (k % 16) / 16
         az, r = rng.uniform(-np.pi, np.pi, points), rng.uniform(2, 70, points)
         el = np.deg2rad(rng.integers(0, 32, points) * (41.34 / 31) - 30.67)
-        cloud = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el),
-                          rng.uniform(0, 255, points)], axis=1).astype(np.float32)
+        cloud = np.stack(
+            [
+                r * np.cos(el) * np.cos(az),
+                r * np.cos(el) * np.sin(az),
+                r * np.sin(el),
+                rng.uniform(0, 255, points),
+            ],
+            axis=1,
+        ).astype(np.float32)
         np.save(root / f"s{i:04d}.npy", cloud)
-        rows.append(f"s{i:04d}.npy,{i * 500_000},{20 * math.cos(a) + 500 * m:.3f},{20 * math.sin(a):.3f},{a:.3f},"
-                    f"loop-{m}")
+        rows.append(
+            f"s{i:04d}.npy,{i * 500_000},{20 * math.cos(a) + 500 * m:.3f},{20 * math.sin(a):.3f},{a:.3f},"
+            f"loop-{m}"
+        )
     (root / "poses.csv").write_text("\n".join(rows) + "\n")
     return root
 
 
 def rate(epochs: list[dict]) -> float:
     """Samples per second over whole epochs of a run's history."""
-    return round(sum(h["seconds"] * h["samples_per_s"] for h in epochs) / sum(h["seconds"] for h in epochs), 2)
+    return round(
+        sum(h["seconds"] * h["samples_per_s"] for h in epochs) / sum(h["seconds"] for h in epochs),
+        2,
+    )
 
 
 def child(preset: str, dataroot: str, threads: int, epochs: int, runs: str) -> dict:
     """One preset's run (in this process); returns its numbers."""
     from placecell.config import load_config
-    from placecell.train import train
+    from placecell.training.loop import train
 
-    cfg = load_config(ROOT / "configs" / f"{preset}.yaml", [
-        f"data.dataroot={dataroot}", f"run.runs_dir={runs}", f"run.name=bench-{preset}", "train.device=cpu",
-        f"train.threads={threads}", "train.workers=1", "train.val_every=0", f"train.epochs={epochs}",
-        "train.warmup=0",
-    ])
+    cfg = load_config(
+        preset,
+        [
+            f"data.dataroot={dataroot}",
+            f"run.runs_dir={runs}",
+            f"run.name=bench-{preset}",
+            "train.device=cpu",
+            f"train.threads={threads}",
+            "train.workers=1",
+            "train.val_every=0",
+            f"train.epochs={epochs}",
+            "train.warmup=0",
+        ],
+    )
     r0 = resource.getrusage(resource.RUSAGE_SELF)
     run = train(cfg)
     r1 = resource.getrusage(resource.RUSAGE_SELF)
@@ -76,15 +98,24 @@ def child(preset: str, dataroot: str, threads: int, epochs: int, runs: str) -> d
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {
-        "preset": preset, "batch_size": cfg.train.batch_size, "points_per_sample": cfg.augment.points_per_sample,
-        "parameters": m["parameters"], "num_classes": m["num_classes"], "train_scans": m["train_scans"],
-        "epochs": len(hist), "steps": m["steps"],
+        "preset": preset,
+        "batch_size": cfg.train.batch_size,
+        "points_per_sample": cfg.augment.points_per_sample,
+        "parameters": m["parameters"],
+        "num_classes": m["num_classes"],
+        "train_scans": m["train_scans"],
+        "epochs": len(hist),
+        "steps": m["steps"],
         "samples_per_s": rate(hist),
         "steady_samples_per_s": rate(steady),
         "seconds_per_step": round(cfg.train.batch_size / rate(steady), 3),
-        "main_cpu_s_per_sample": round((r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
-                                       / (m["steps"] * cfg.train.batch_size), 4),
-        "peak_rss_mb": round(self_kb / 1024, 1), "peak_worker_rss_mb": round(kids_kb / 1024, 1),
+        "main_cpu_s_per_sample": round(
+            (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
+            / (m["steps"] * cfg.train.batch_size),
+            4,
+        ),
+        "peak_rss_mb": round(self_kb / 1024, 1),
+        "peak_worker_rss_mb": round(kids_kb / 1024, 1),
     }
 
 
@@ -99,10 +130,12 @@ def main() -> None:
     ap.add_argument("--runs", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(args.child, str(args.dataroot), args.threads, args.epochs, args.runs)))
+        print(
+            json.dumps(child(args.child, str(args.dataroot), args.threads, args.epochs, args.runs))
+        )
         return
 
-    from placecell.report import print_table
+    from placecell.console import print_table
 
     with tempfile.TemporaryDirectory() as tmp:
         dataroot = args.dataroot
@@ -117,25 +150,70 @@ def main() -> None:
         load_before = os.getloadavg()[0]
         for preset in args.presets:
             out = subprocess.run(
-                [sys.executable, __file__, "--child", preset, "--dataroot", str(dataroot), "--threads",
-                 str(args.threads), "--epochs", str(args.epochs), "--runs", str(Path(tmp) / "runs")],
-                env=env, capture_output=True, text=True, check=False,
+                [
+                    sys.executable,
+                    __file__,
+                    "--child",
+                    preset,
+                    "--dataroot",
+                    str(dataroot),
+                    "--threads",
+                    str(args.threads),
+                    "--epochs",
+                    str(args.epochs),
+                    "--runs",
+                    str(Path(tmp) / "runs"),
+                ],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=False,
             )
             if out.returncode != 0:
                 raise SystemExit(f"preset {preset} failed:\n{out.stderr[-3000:]}")
             results.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    report = {"bench": "train", "dataroot": str(args.dataroot or args.world), "threads": args.threads,
-              "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-              "load_average_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)], "results": results}
+    report = {
+        "bench": "train",
+        "dataroot": str(args.dataroot or args.world),
+        "threads": args.threads,
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "load_average_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        "results": results,
+    }
     print(json.dumps(report))
     print_table(
-        f"training throughput ({args.threads} CPU threads, 1 loader worker, load {report['load_average_1m']})",
-        ["preset", "batch", "points", "params", "samples/s", "steady", "s/step", "cpu s/sample", "RSS MB"],
-        [[r["preset"], r["batch_size"], r["points_per_sample"], f"{r['parameters'] / 1e6:.2f} M", r["samples_per_s"],
-          r["steady_samples_per_s"], r["seconds_per_step"], r["main_cpu_s_per_sample"], r["peak_rss_mb"]]
-         for r in results],
-        caption="samples/s include file reading, augmentation in the worker, forward/backward and the optimiser step",
+        f"training throughput ({args.threads} CPU threads, 1 loader worker, load "
+        f"{report['load_average_1m']})",
+        [
+            "preset",
+            "batch",
+            "points",
+            "params",
+            "samples/s",
+            "steady",
+            "s/step",
+            "cpu s/sample",
+            "RSS MB",
+        ],
+        [
+            [
+                r["preset"],
+                r["batch_size"],
+                r["points_per_sample"],
+                f"{r['parameters'] / 1e6:.2f} M",
+                r["samples_per_s"],
+                r["steady_samples_per_s"],
+                r["seconds_per_step"],
+                r["main_cpu_s_per_sample"],
+                r["peak_rss_mb"],
+            ]
+            for r in results
+        ],
+        caption="samples/s include file reading, augmentation in the worker, "
+        "forward/backward and the optimiser step",
     )
+
 
 if __name__ == "__main__":
     main()

@@ -12,9 +12,11 @@ os.environ.setdefault("PLACECELL_QUIET", "1")
 
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A nuScenes-format dataroot written by the simulator's ``tiny`` profile (seed 0), shared by the session.
+    """A nuScenes-format dataroot written by the simulator's
+    ``tiny`` profile (seed 0), shared by the session.
 
-    Tests must not modify it; copy it first (``shutil.copytree``) when a test needs to corrupt files.
+    Tests must not modify it; copy it first
+    (``shutil.copytree``) when a test needs to corrupt files.
     """
     from placecell.sim.simulate import simulate
 

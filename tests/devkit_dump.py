@@ -26,12 +26,20 @@ def dump(dataroot: str, version: str) -> list:
         pose = nusc.get("ego_pose", sd["ego_pose_token"])
         scene = nusc.get("scene", sample["scene_token"])
         log = nusc.get("log", scene["log_token"])
-        out.append({
-            "token": sd["token"], "scene": scene["name"], "log": log["token"], "logfile": log["logfile"],
-            "location": log["location"], "timestamp": sd["timestamp"], "translation": pose["translation"],
-            "rotation": pose["rotation"], "yaw": float(quaternion_yaw(Quaternion(pose["rotation"]))),
-            "path": nusc.get_sample_data_path(sd["token"]),
-        })
+        out.append(
+            {
+                "token": sd["token"],
+                "scene": scene["name"],
+                "log": log["token"],
+                "logfile": log["logfile"],
+                "location": log["location"],
+                "timestamp": sd["timestamp"],
+                "translation": pose["translation"],
+                "rotation": pose["rotation"],
+                "yaw": float(quaternion_yaw(Quaternion(pose["rotation"]))),
+                "path": nusc.get_sample_data_path(sd["token"]),
+            }
+        )
     return out
 
 

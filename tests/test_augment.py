@@ -73,7 +73,10 @@ def test_train_view_shape_dtype_and_seeded_reproducibility() -> None:
 def test_num_points_overrides_the_derived_size() -> None:
     assert AugmentConfig(decimation=5).points_per_sample == 32768 // 5
     assert AugmentConfig(num_points=1000).points_per_sample == 1000
-    assert train_view(scan(500), AugmentConfig(num_points=64), np.random.default_rng(0)).shape == (64, 5)
+    assert train_view(scan(500), AugmentConfig(num_points=64), np.random.default_rng(0)).shape == (
+        64,
+        5,
+    )
 
 
 def test_yaw_preserves_ranges_height_and_other_columns() -> None:

@@ -1,4 +1,5 @@
-"""bench/scale/bench_head_recall.py on the tiny world: both heads trained a few steps, scored, compared."""
+"""bench/scale/bench_head_recall.py on the tiny world:
+both heads trained a few steps, scored, compared."""
 
 from __future__ import annotations
 
@@ -8,23 +9,44 @@ from pathlib import Path
 
 import pytest
 
-from placecell.config import ConfigError
+from placecell.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
-FEW_STEPS = ["train.max_steps=3", "train.epochs=1", "train.val_every=0", "train.batch_size=8", "train.workers=0"]
+FEW_STEPS = [
+    "train.max_steps=3",
+    "train.epochs=1",
+    "train.val_every=0",
+    "train.batch_size=8",
+    "train.workers=0",
+]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_head_recall", ROOT / "bench" / "scale" / "bench_head_recall.py")
+    spec = importlib.util.spec_from_file_location(
+        "bench_head_recall", ROOT / "bench" / "scale" / "bench_head_recall.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-def test_bench_compares_sampled_with_full_head_and_resumes(tiny_world: Path, tmp_path: Path) -> None:
+def test_bench_compares_sampled_with_full_head_and_resumes(
+    tiny_world: Path, tmp_path: Path
+) -> None:
     bench = _bench()
-    argv = ["--config", str(ROOT / "configs" / "lite.yaml"), "--dataroot", str(tiny_world), "--seeds", "1",
-            "--out", str(tmp_path / "study"), "--json-out", str(tmp_path / "out.json"), *FEW_STEPS]
+    argv = [
+        "--config",
+        "lite",
+        "--dataroot",
+        str(tiny_world),
+        "--seeds",
+        "1",
+        "--out",
+        str(tmp_path / "study"),
+        "--json-out",
+        str(tmp_path / "out.json"),
+        *FEW_STEPS,
+    ]
     result = bench.main(argv)
     assert json.loads((tmp_path / "out.json").read_text()) == json.loads(json.dumps(result))
     runs = {r["head"]: r for r in result["runs"]}
@@ -34,7 +56,9 @@ def test_bench_compares_sampled_with_full_head_and_resumes(tiny_world: Path, tmp
         assert r["train_s"] > 0 and r["samples_per_s"] > 0 and r["peak_rss_mib"] > 0  # VmHWM: Linux
         for key in ("recall@1", "recall@1%"):
             assert set(r[key]) == {"2", "9", "18"} and all(0.0 <= v <= 1.0 for v in r[key].values())
-            assert r[key]["2"] <= r[key]["9"] <= r[key]["18"]  # a larger radius accepts more retrievals
+            assert (
+                r[key]["2"] <= r[key]["9"] <= r[key]["18"]
+            )  # a larger radius accepts more retrievals
     for key in ("recall@1", "recall@1%"):
         for radius, d in result["difference_points"][key].items():
             expected = 100 * (runs["sampled"][key][radius] - runs["full"][key][radius])
@@ -42,11 +66,17 @@ def test_bench_compares_sampled_with_full_head_and_resumes(tiny_world: Path, tmp
             assert d["std_full"] is None  # one seed: no spread
     again = bench.main(argv)  # same --out: nothing is trained again, the numbers are read back
     assert [r["action"] for r in again["runs"]] == ["skipped", "skipped"]
-    for key in ("recall@1", "peak_rss_mib", "head_bytes_per_class"):  # peak RSS kept from the run that trained
+    for key in (
+        "recall@1",
+        "peak_rss_mib",
+        "head_bytes_per_class",
+    ):  # peak RSS kept from the run that trained
         assert [r[key] for r in again["runs"]] == [r[key] for r in result["runs"]]
 
 
-@pytest.mark.parametrize("override", ["train.head=sampled", "train.sample_rate=0.5", "train.seed=3"])
+@pytest.mark.parametrize(
+    "override", ["train.head=sampled", "train.sample_rate=0.5", "train.seed=3"]
+)
 def test_bench_refuses_overrides_of_the_keys_it_sets(tmp_path: Path, override: str) -> None:
     with pytest.raises(ConfigError, match="sets this key itself"):
         _bench().main(["--dataroot", str(tmp_path), "--out", str(tmp_path / "study"), override])

@@ -1,6 +1,6 @@
-"""The cell-size study on the tiny world: one command writes md/json/png, class counts fall as h grows,
-every number equals what the runs' retrievals.csv give, the pose-scored queries are the same for every
-h, and a second call skips every finished run."""
+"""The cell-size study on the tiny world: one command writes md/json/png, class counts
+fall as h grows, every number equals what the runs' retrievals.csv give, the pose-scored
+queries are the same for every h, and a second call skips every finished run."""
 
 from __future__ import annotations
 
@@ -10,18 +10,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_train import TINY
 from typer.testing import CliRunner
 
-from placecell import metrics as M
+from helpers import tiny_overrides
 from placecell.cli import app
-from placecell.config import ConfigError, load_config
-from placecell.evaluate import recompute_from_csv
+from placecell.config import load_config
+from placecell.errors import ConfigError
+from placecell.evaluation import metrics as M
+from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.studies.cells import CellPoint, check_radii, parse_floats, plan, run_cells
 from placecell.studies.sweep import parse_ints
 
-OVERRIDES = [*(o for o in TINY if not o.startswith("train.epochs")), "train.epochs=1", "train.max_steps=2",
-             "train.val_every=0"]
+OVERRIDES = tiny_overrides("train.epochs=1", "train.max_steps=2", "train.val_every=0")
 POINTS = plan([1, 5], [0, 1], grid="cross", centre=(1.0, 1))  # h1-r0, h1-r1, h5-r1
 
 
@@ -32,25 +32,41 @@ def read(path: Path) -> dict:
 @pytest.fixture(scope="module")
 def study(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("cells") / "cells"
-    return out, run_cells(None, tiny_world, POINTS, out, OVERRIDES, command="placecell bench cells (test)")
+    return out, run_cells(
+        None, tiny_world, POINTS, out, OVERRIDES, command="placecell bench cells (test)"
+    )
 
 
 def test_plan_grids_and_parsing() -> None:
     cross = plan([0.5, 1, 2, 5, 10], [0, 1, 2], "cross", centre=(1.0, 1))
-    assert [p.name for p in cross] == ["h0.5-r1", "h1-r0", "h1-r1", "h1-r2", "h2-r1", "h5-r1", "h10-r1"]
+    assert [p.name for p in cross] == [
+        "h0.5-r1",
+        "h1-r0",
+        "h1-r1",
+        "h1-r2",
+        "h2-r1",
+        "h5-r1",
+        "h10-r1",
+    ]
     full = plan([0.5, 1, 2, 5, 10], [0, 1, 2], "full")
     assert len(full) == 15 and set(cross) <= set(full)
     assert CellPoint(0.5, 2).overrides() == ["data.cell_size=0.5", "loss.neighbour_radius=2"]
     assert [p.name for p in POINTS] == ["h1-r0", "h1-r1", "h5-r1"]
     assert parse_floats("0.5, 1,10", "--cell-sizes") == [0.5, 1.0, 10.0]
     assert parse_ints("0,1,2", "--radii", minimum=0) == [0, 1, 2]
-    with pytest.raises(ConfigError, match="--cell-sizes: expected a comma-separated list of positive numbers"):
+    with pytest.raises(
+        ConfigError, match="--cell-sizes: expected a comma-separated list of positive numbers"
+    ):
         parse_floats("1,0", "--cell-sizes")
-    with pytest.raises(ConfigError, match="--radii: expected a comma-separated list of integers ≥ 0"):
+    with pytest.raises(
+        ConfigError, match="--radii: expected a comma-separated list of integers ≥ 0"
+    ):
         parse_ints("1,-1", "--radii", minimum=0)
     with pytest.raises(ConfigError, match="--grid"):
         plan([1], [1], "diagonal")
-    with pytest.raises(ConfigError, match="override 'data.cell_size=2': the cell-size study sets this key itself"):
+    with pytest.raises(
+        ConfigError, match="override 'data.cell_size=2': the cell-size study sets this key itself"
+    ):
         run_cells(None, "nowhere", POINTS, Path("unused"), ["data.cell_size=2"])
     with pytest.raises(ConfigError, match=r"eval.radii \[5.0\] lack 2, 18 m"):
         check_radii(load_config(None, ["eval.radii=[5]"]), "test config")
@@ -67,7 +83,10 @@ def test_study_writes_its_files_and_classes_fall_with_h(study: tuple[Path, dict]
     for m, c in census["1"]["maps"].items():
         assert c["classes"] >= census["5"]["maps"][m]["classes"]
         # 5 m cells are unions of 1 m cells: a query matched at 1 m is matched at 5 m
-        assert c["matched"] <= census["5"]["maps"][m]["matched"] and c["queries"] == census["5"]["maps"][m]["queries"]
+        assert (
+            c["matched"] <= census["5"]["maps"][m]["matched"]
+            and c["queries"] == census["5"]["maps"][m]["queries"]
+        )
     for e in result["entries"]:
         run = out / e["run"]
         assert load_config(run / "config.yaml").data.cell_size == e["cell_size"]
@@ -77,7 +96,9 @@ def test_study_writes_its_files_and_classes_fall_with_h(study: tuple[Path, dict]
         assert read(run / "eval-last" / "metrics.json")["cell_size"] == e["cell_size"]
     md = (out / "cells.md").read_text()
     assert "| h (m) | r | classes | scans/class | matched queries | train time | metric |" in md
-    assert "exact-pose distance" in md and "cell centre" in md and "placecell bench cells (test)" in md
+    assert (
+        "exact-pose distance" in md and "cell centre" in md and "placecell bench cells (test)" in md
+    )
 
 
 def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:
@@ -89,10 +110,18 @@ def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:
         ret, _ = M.read_csv(csv.read_text())
         for rk, r in (("2", 2.0), ("18", 18.0)):
             for m, mm in paper["maps"].items():
-                assert e["cell"][rk]["recall@1"][m] == mm["radii"][rk]["recall@1"]  # the paper's rule
-                assert e["cell"][rk]["n_queries"][m] == mm["n_queries"] == e["census"]["maps"][m]["matched"]
+                assert (
+                    e["cell"][rk]["recall@1"][m] == mm["radii"][rk]["recall@1"]
+                )  # the paper's rule
+                assert (
+                    e["cell"][rk]["n_queries"][m]
+                    == mm["n_queries"]
+                    == e["census"]["maps"][m]["matched"]
+                )
                 # exact pose, the queries with a database scan within r (by hand from the CSV)
-                rows = np.array([s == "val" and n == m for s, n in zip(ret.query_set, ret.map_name)])
+                rows = np.array(
+                    [s == "val" and n == m for s, n in zip(ret.query_set, ret.map_name)]
+                )
                 rows &= ret.positives_pose[:, list(ret.radii).index(r)] > 0
                 got = e["pose"][rk]["recall@1"][m]
                 if rows.any():
@@ -105,15 +134,35 @@ def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:
     assert sum(scored[0]["18"].values()) > 0
 
 
-def test_rerun_skips_finished_runs(study: tuple[Path, dict], tiny_world: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_rerun_skips_finished_runs(
+    study: tuple[Path, dict], tiny_world: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out, result = study
-    files = [out / e["run"] / name for e in result["entries"] for name in ("checkpoints/last.pt",
-                                                                            "eval-last/metrics.json")]
+    files = [
+        out / e["run"] / name
+        for e in result["entries"]
+        for name in ("checkpoints/last.pt", "eval-last/metrics.json")
+    ]
     before = [f.stat().st_mtime_ns for f in files]
     base = out.parent / "base.yaml"
     base.write_text("{}\n")
-    args = ["bench", "cells", "--config", str(base), "--dataroot", str(tiny_world), "--cell-sizes", "1,5",
-            "--radii", "0,1", "--grid", "cross", "--out", str(out), *OVERRIDES]
+    args = [
+        "bench",
+        "cells",
+        "--config",
+        str(base),
+        "--dataroot",
+        str(tiny_world),
+        "--cell-sizes",
+        "1,5",
+        "--radii",
+        "0,1",
+        "--grid",
+        "cross",
+        "--out",
+        str(out),
+        *OVERRIDES,
+    ]
     monkeypatch.setattr(sys, "argv", ["/venv/bin/placecell", *args])
     monkeypatch.setenv("COLUMNS", "250")
     res = CliRunner().invoke(app, args)
@@ -123,4 +172,6 @@ def test_rerun_skips_finished_runs(study: tuple[Path, dict], tiny_world: Path, m
     again = read(out / "cells.json")
     assert [e["action"] for e in again["entries"]] == ["skipped"] * len(POINTS)
     assert [e["pose"] for e in again["entries"]] == [e["pose"] for e in result["entries"]]
-    assert again["command"].startswith("placecell bench cells --config") and again["grid"] == "cross"
+    assert (
+        again["command"].startswith("placecell bench cells --config") and again["grid"] == "cross"
+    )

@@ -1,4 +1,5 @@
-"""The typed config: YAML + dotted overrides, errors that name the key and the source, dump round trip."""
+"""The typed config: YAML + dotted overrides, errors
+that name the key and the source, dump round trip."""
 
 from __future__ import annotations
 
@@ -7,9 +8,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from placecell.config import Config, ConfigError, config_from_dict, dump, load_config
+from placecell.config import Config, config_from_dict, dump, load_config
+from placecell.config.presets import preset_dir
+from placecell.errors import ConfigError
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = preset_dir()
 
 
 def test_defaults_are_the_papers() -> None:
@@ -25,10 +28,25 @@ def test_defaults_are_the_papers() -> None:
 def test_yaml_then_overrides_parsed_as_yaml_scalars(tmp_path: Path) -> None:
     f = tmp_path / "c.yaml"
     f.write_text("train:\n  epochs: 7\n  lr: 0.01\nmodel:\n  preset: lite\n")
-    cfg = load_config(f, ["train.epochs=3", "model.embedding_dim=128", "train.max_steps=null",
-                          "eval.radii=[1, 2.5]", "data.holdout_map=boston-seaport", "model.normalize=false"])
-    assert cfg.train.epochs == 3 and cfg.train.lr == 0.01  # override wins, file value kept otherwise
-    assert cfg.model.preset == "lite" and cfg.model.embedding_dim == 128 and cfg.model.normalize is False
+    cfg = load_config(
+        f,
+        [
+            "train.epochs=3",
+            "model.embedding_dim=128",
+            "train.max_steps=null",
+            "eval.radii=[1, 2.5]",
+            "data.holdout_map=boston-seaport",
+            "model.normalize=false",
+        ],
+    )
+    assert (
+        cfg.train.epochs == 3 and cfg.train.lr == 0.01
+    )  # override wins, file value kept otherwise
+    assert (
+        cfg.model.preset == "lite"
+        and cfg.model.embedding_dim == 128
+        and cfg.model.normalize is False
+    )
     assert cfg.train.max_steps is None and cfg.eval.radii == [1.0, 2.5]
     assert cfg.data.holdout_map == "boston-seaport"
 
@@ -89,7 +107,9 @@ def test_dump_config_cli_prints_resolved_yaml_and_refuses_typos() -> None:
     from placecell.cli import app
 
     runner = CliRunner()
-    res = runner.invoke(app, ["dump-config", "--config", str(CONFIGS / "lite.yaml"), "train.epochs=2"])
+    res = runner.invoke(
+        app, ["dump-config", "--config", str(CONFIGS / "lite.yaml"), "train.epochs=2"]
+    )
     assert res.exit_code == 0, res.output
     assert "epochs: 2" in res.output and "preset: lite" in res.output
     res = runner.invoke(app, ["dump-config", "train.epochz=2"])

@@ -10,23 +10,32 @@ import numpy as np
 import pytest
 
 from nuscenes_fixture import write_nuscenes_fixture
-from placecell.data import DataError, Dataset, open_dataset
+from placecell.data import Dataset, open_dataset
 from placecell.data.nuscenes import yaw_of
+from placecell.errors import DataError
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_nuscenes_fixture(tmp_path_factory.mktemp("nus") / "nuscenes", scenes=4, samples=5, sweeps=2)
+    return write_nuscenes_fixture(
+        tmp_path_factory.mktemp("nus") / "nuscenes", scenes=4, samples=5, sweeps=2
+    )
 
 
 def expected_keyframes(root: Path, version: str) -> dict[str, dict]:
-    """The keyframes the other way round: sample → its LIDAR_TOP sample_data (as the devkit links them)."""
-    tables = {n: json.loads((root / version / f"{n}.json").read_text())
-              for n in ("sensor", "calibrated_sensor", "sample", "sample_data")}
+    """The keyframes the other way round: sample → its
+    LIDAR_TOP sample_data (as the devkit links them)."""
+    tables = {
+        n: json.loads((root / version / f"{n}.json").read_text())
+        for n in ("sensor", "calibrated_sensor", "sample", "sample_data")
+    }
     lidar = {s["token"] for s in tables["sensor"] if s["channel"] == "LIDAR_TOP"}
     calib = {c["token"] for c in tables["calibrated_sensor"] if c["sensor_token"] in lidar}
-    by_sample = {sd["sample_token"]: sd for sd in tables["sample_data"]
-                 if sd["is_key_frame"] and sd["calibrated_sensor_token"] in calib}
+    by_sample = {
+        sd["sample_token"]: sd
+        for sd in tables["sample_data"]
+        if sd["is_key_frame"] and sd["calibrated_sensor_token"] in calib
+    }
     return {by_sample[s["token"]]["token"]: by_sample[s["token"]] for s in tables["sample"]}
 
 
@@ -48,7 +57,10 @@ def test_records_sorted_by_map_then_time_although_tables_are_not(root: Path) -> 
     keys = [(r.map_name, r.timestamp) for r in recs]
     assert keys == sorted(keys)
     scenes = json.loads((root / "v1.0-trainval" / "scene.json").read_text())
-    samples = {s["token"]: s["timestamp"] for s in json.loads((root / "v1.0-trainval" / "sample.json").read_text())}
+    samples = {
+        s["token"]: s["timestamp"]
+        for s in json.loads((root / "v1.0-trainval" / "sample.json").read_text())
+    }
     starts = [samples[s["first_sample_token"]] for s in scenes]
     assert starts != sorted(starts)  # the fixture really has scenes out of time order
 
@@ -65,8 +77,11 @@ def test_pose_map_scene_and_log_follow_the_references(root: Path) -> None:
         sc = scene[sample[sd[r.token]["sample_token"]]["scene_token"]]
         assert r.translation == tuple(pose["translation"]) and r.rotation == tuple(pose["rotation"])
         assert (r.x, r.y) == tuple(pose["translation"][:2])
-        assert (r.scene, r.map_name, r.log) == (sc["name"], log[sc["log_token"]]["location"],
-                                                log[sc["log_token"]]["logfile"])
+        assert (r.scene, r.map_name, r.log) == (
+            sc["name"],
+            log[sc["log_token"]]["location"],
+            log[sc["log_token"]]["logfile"],
+        )
         w, x, y, z = pose["rotation"]
         heading = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)])  # first column of R
         assert r.yaw == pytest.approx(np.arctan2(heading[1], heading[0]), abs=1e-12)
@@ -90,8 +105,12 @@ def test_load_returns_the_file_points(root: Path) -> None:
 def test_versions_argument_and_test_split(root: Path) -> None:
     test = open_dataset(root, kind="nuscenes", versions=["v1.0-test"])
     assert len(test.records) == 20 and {r.split for r in test.records} == {"test"}
-    assert [r.token for r in open_dataset(root, versions="v1.0-test").records] == [r.token for r in test.records]
-    with pytest.raises(DataError, match="v1.0-mini.*version folder does not exist.*v1.0-test, v1.0-trainval"):
+    assert [r.token for r in open_dataset(root, versions="v1.0-test").records] == [
+        r.token for r in test.records
+    ]
+    with pytest.raises(
+        DataError, match="v1.0-mini.*version folder does not exist.*v1.0-test, v1.0-trainval"
+    ):
         open_dataset(root, versions=["v1.0-mini"])
 
 

@@ -3,38 +3,21 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from test_train import make_loop_world, tiny_config
 
+from helpers import make_loop_world, tiny_config, torchrun
 from placecell.config import dump
-from placecell.training.checkpoint import load_checkpoint, load_trained
-
-LAUNCHER = "import sys\nfrom placecell.cli import main\nsys.argv[0] = 'placecell'\nmain()\n"
-
-
-def torchrun(tmp_path: Path, *args: str) -> str:
-    """``torchrun --standalone --nproc_per_node 2 placecell ARGS``; returns stdout, fails with the logs."""
-    launcher = tmp_path / "launch.py"
-    launcher.write_text(LAUNCHER)
-    exe = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
-    env = {**os.environ, "PLACECELL_QUIET": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([exe, "--standalone", "--nproc_per_node", "2", str(launcher), *args],
-                          env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]  # both ranks exited cleanly
-    return proc.stdout
+from placecell.models.trained import load_checkpoint, load_trained
 
 
 @pytest.fixture(scope="module")
 def ddp_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
-    """A two-process run of 2 epochs on a world with one non-finite scan: (tmp, config file, run folder)."""
+    """A two-process run of 2 epochs on a world with one
+    non-finite scan: (tmp, config file, run folder)."""
     tmp = tmp_path_factory.mktemp("ddp")
     world = make_loop_world(tmp / "world")
     bad = np.load(world / "loop-b_1_05.npy")
@@ -54,18 +37,26 @@ def test_torchrun_two_processes_train_and_rank0_writes(ddp_run: tuple[Path, Path
     m = json.loads((run / "metrics.json").read_text())
     assert m["world_size"] == 2 and m["status"] == "finished"
     assert m["steps_per_epoch"] == 4 and m["steps"] == 8  # 64 scans / 2 ranks / batch 8
-    assert m["load_failures"]["count"] == 2  # one draw per epoch, counted from whichever rank met it
+    assert (
+        m["load_failures"]["count"] == 2
+    )  # one draw per epoch, counted from whichever rank met it
     assert all(h["val"]["n_queries"] > 0 for h in m["history"])
     assert "on cpu × 2" in (run / "train.log").read_text()
     ckpt = load_checkpoint(run)[1]
-    assert ckpt["epoch"] == 2 and ckpt["step"] == 8 and len(ckpt["rng"]) == 2  # every rank's RNG state
+    assert (
+        ckpt["epoch"] == 2 and ckpt["step"] == 8 and len(ckpt["rng"]) == 2
+    )  # every rank's RNG state
     trained = load_trained(run / "checkpoints" / "best.pt")
     assert trained.model.embed(torch.randn(2, 48, 5)).shape == (2, 16)
-    assert not any(k.startswith("module.") for k in ckpt["model"])  # saved unwrapped: loads without DDP
+    assert not any(
+        k.startswith("module.") for k in ckpt["model"]
+    )  # saved unwrapped: loads without DDP
 
 
 @pytest.mark.slow
-def test_torchrun_resume_mid_epoch_matches_the_uninterrupted_run(ddp_run: tuple[Path, Path, Path]) -> None:
+def test_torchrun_resume_mid_epoch_matches_the_uninterrupted_run(
+    ddp_run: tuple[Path, Path, Path],
+) -> None:
     tmp, cfg_file, run = ddp_run
     torchrun(tmp, "train", "--config", str(cfg_file), "train.max_steps=6", "run.name=cut")
     cut = next((tmp / "runs").glob("cut-*"))

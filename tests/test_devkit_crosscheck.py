@@ -1,7 +1,8 @@
 """Our nuScenes reader against the official nuscenes-devkit, record by record.
 
-The devkit pins numpy < 2, so it runs in its own venv named by ``PLACECELL_DEVKIT_PYTHON``
-(``make test`` sets it to ``.venv-devkit/bin/python``). Unset: the tests skip. Set but broken: they fail.
+The devkit pins numpy < 2, so it runs in its own venv named by
+``PLACECELL_DEVKIT_PYTHON`` (``make test`` sets it to
+``.venv-devkit/bin/python``). Unset: the tests skip. Set but broken: they fail.
 """
 
 from __future__ import annotations
@@ -25,12 +26,20 @@ DUMP = Path(__file__).with_name("devkit_dump.py")
 def devkit_records(dataroot: Path, versions: list[str], tmp_path: Path) -> dict[str, list[dict]]:
     python = os.environ.get("PLACECELL_DEVKIT_PYTHON", "")
     if not python:
-        pytest.skip("PLACECELL_DEVKIT_PYTHON is not set: point it at a python with nuscenes-devkit "
-                    "(`make devkit` builds .venv-devkit/, `make test` sets it)")
-    assert Path(python).exists(), f"PLACECELL_DEVKIT_PYTHON={python} does not exist: run `make devkit`"
+        pytest.skip(
+            "PLACECELL_DEVKIT_PYTHON is not set: point it at a python with nuscenes-devkit "
+            "(`make devkit` builds .venv-devkit/, `make test` sets it)"
+        )
+    assert Path(python).exists(), (
+        f"PLACECELL_DEVKIT_PYTHON={python} does not exist: run `make devkit`"
+    )
     out = tmp_path / "devkit.json"
-    proc = subprocess.run([python, str(DUMP), str(dataroot), ",".join(versions), str(out)],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [python, str(DUMP), str(dataroot), ",".join(versions), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, f"devkit dump failed with {python}:\n{proc.stderr[-3000:]}"
     return json.loads(out.read_text())
 
@@ -47,8 +56,12 @@ def assert_same(dataroot: Path, tmp_path: Path) -> int:
         assert len(ours) == len(dk) == len({d["token"] for d in dk}) > 0
         for d in dk:
             r = ours[d["token"]]
-            assert (r.map_name, r.scene, r.timestamp, r.log) == (d["location"], d["scene"], d["timestamp"],
-                                                                  d["logfile"] or d["log"])
+            assert (r.map_name, r.scene, r.timestamp, r.log) == (
+                d["location"],
+                d["scene"],
+                d["timestamp"],
+                d["logfile"] or d["log"],
+            )
             assert os.path.normpath(r.path) == os.path.normpath(d["path"])
             assert r.translation == pytest.approx(d["translation"], abs=1e-9)
             assert r.rotation == pytest.approx(d["rotation"], abs=1e-9)
@@ -65,9 +78,10 @@ def test_devkit_agrees_on_fixture_with_real_data_quirks(tmp_path: Path) -> None:
     n_sample_data = len(json.loads((root / "v1.0-trainval" / "sample_data.json").read_text()))
     total = assert_same(root, tmp_path)
     assert total == 2 * 4 * 5
-    assert n_sample_data > 12 * total // 2  # the reader had to pick 20 keyframes out of every sensor and sweep
+    assert (
+        n_sample_data > 12 * total // 2
+    )  # the reader had to pick 20 keyframes out of every sensor and sweep
 
 
 def test_devkit_agrees_on_simulated_tiny_world(tiny_world: Path, tmp_path: Path) -> None:
     assert assert_same(tiny_world, tmp_path) > 0
-

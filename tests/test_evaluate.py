@@ -1,4 +1,5 @@
-"""End to end: a small untrained model on tiny real datasets → embeddings, indexes, metrics, files."""
+"""End to end: a small untrained model on tiny real
+datasets → embeddings, indexes, metrics, files."""
 
 from __future__ import annotations
 
@@ -10,31 +11,39 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import tiny_model
 from placecell.data import open_dataset
-from placecell.embed import embed_records, surviving
-from placecell.evaluate import EmbedSettings, evaluate, quick_recall, recompute_from_csv
-from placecell.summary import table_rows
-from placecell.metrics import read_csv
-from placecell.models import ModelConfig, SetAbstractionConfig, build_model
-from placecell.protocols import make_split
+from placecell.evaluation.embed import embed_records, surviving
+from placecell.evaluation.evaluate import evaluate, recompute_from_csv
+from placecell.evaluation.markdown import table_rows
+from placecell.evaluation.metrics import read_csv
+from placecell.evaluation.retrieval import EmbedSettings, quick_recall
+from placecell.models import build_model
+from placecell.places.protocols import make_split
 
-TINY = ModelConfig(
-    preset="lite", embedding_dim=16, fc_widths=[32], dropout=0.0,
-    levels=[SetAbstractionConfig(centroids=16, radius=4.0, neighbours=8, widths=[16]),
-            SetAbstractionConfig(centroids=None, radius=70.0, widths=[32])],
+# TINY's model, 32 wide after the last level, without dropout
+MODEL = tiny_model(
+    "model.fc_widths=[32]",
+    "model.dropout=0.0",
+    "model.levels=[{centroids: 16, radius: 4.0, neighbours: 8, widths: [16]}, "
+    "{centroids: null, radius: 70.0, widths: [32]}]",
 )
 EMBED = EmbedSettings(decimation=2, num_points=96, batch_size=8)
 
 
 def write_folder_world(root: Path, per_map: int = 30, points: int = 200) -> Path:
-    """Two maps, each a loop driven three times (so later laps revisit earlier cells), float32 × 4 scans."""
+    """Two maps, each a loop driven three times (so later
+    laps revisit earlier cells), float32 × 4 scans."""
     rng = np.random.default_rng(0)
     root.mkdir(parents=True)
     rows = ["file,timestamp,x,y,yaw,map"]
     for m, name in enumerate(("town", "village")):
         for i in range(per_map):
             a = 2 * math.pi * (i % 10) / 10
-            x, y = 30 * math.cos(a) + 500 * m + rng.normal(0, 0.2), 30 * math.sin(a) + rng.normal(0, 0.2)
+            x, y = (
+                30 * math.cos(a) + 500 * m + rng.normal(0, 0.2),
+                30 * math.sin(a) + rng.normal(0, 0.2),
+            )
             scan = rng.normal(0, 15, (points, 4)).astype(np.float32)
             scan[:, 3] = rng.uniform(0, 255, points)
             fname = f"{name}_{i:03d}.bin"
@@ -47,14 +56,16 @@ def write_folder_world(root: Path, per_map: int = 30, points: int = 200) -> Path
 @pytest.fixture(scope="module")
 def world(tmp_path_factory) -> Path:
     root = write_folder_world(tmp_path_factory.mktemp("eval") / "world")
-    (root / "town_003.bin").write_bytes(b"\x00" * 10)  # a truncated database scan: counted, not fatal
+    (root / "town_003.bin").write_bytes(
+        b"\x00" * 10
+    )  # a truncated database scan: counted, not fatal
     return root
 
 
 @pytest.fixture(scope="module")
 def model():
     torch.manual_seed(0)
-    return build_model(TINY, num_classes=5, seed=0)
+    return build_model(MODEL, num_classes=5, seed=0)
 
 
 def test_embed_records_is_seeded_excludes_bad_scans_and_is_worker_independent(world, model):
@@ -81,11 +92,20 @@ def test_evaluate_end_to_end_writes_everything_and_recomputes(world, model, tmp_
     split = make_split(ds.records, protocol="paper")
     out = tmp_path / "eval"
     result = evaluate(model, ds, split, None, out, embed=EMBED)
-    for name in ("metrics.json", "metrics.md", "retrievals.csv", "plots/recall_vs_k_val.png",
-                 "plots/recall_vs_radius_val.png", "plots/pr_val.png"):
+    for name in (
+        "metrics.json",
+        "metrics.md",
+        "retrievals.csv",
+        "plots/recall_vs_k_val.png",
+        "plots/recall_vs_radius_val.png",
+        "plots/pr_val.png",
+    ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert (out / "plots/recall_vs_k_val.png").read_bytes()[:4] == b"\x89PNG"
-    assert result["problems"]["count"] == 1 and result["problems"]["scans"][0]["token"] == "town_003.bin"
+    assert (
+        result["problems"]["count"] == 1
+        and result["problems"]["scans"][0]["token"] == "town_003.bin"
+    )
     on_disk = json.loads((out / "metrics.json").read_text())
     assert recompute_from_csv(out / "retrievals.csv") == on_disk["metrics"] == result["metrics"]
     val = result["metrics"]["sets"]["val"]
@@ -94,12 +114,13 @@ def test_evaluate_end_to_end_writes_everything_and_recomputes(world, model, tmp_
     assert result["index"]["counts"] == {"town": 26, "village": 27}
     assert val["maps"]["town"]["db_size"] == 26
     for rk in ("2", "5", "9", "18", "25"):
-        for name, mm in val["maps"].items():
+        for mm in val["maps"].values():
             row = mm["radii"][rk]
             assert 0.0 <= row["recall@1"] <= row["recall@5"] <= row["recall@10"] <= 1.0
             assert 0.0 <= row["chance@1"] <= 1.0
         assert val["mean"]["radii"][rk]["recall@1"] == pytest.approx(
-            np.mean([val["maps"][m]["radii"][rk]["recall@1"] for m in val["maps"]]))
+            np.mean([val["maps"][m]["radii"][rk]["recall@1"] for m in val["maps"]])
+        )
     ret, meta = read_csv((out / "retrievals.csv").read_text())
     assert meta["k_retrieved"] == result["k_retrieved"] == 10
     assert set(ret.query_set) == {"val"}
@@ -130,7 +151,9 @@ def test_evaluate_on_nuscenes_tables_with_test_queries(tmp_path: Path, model):
 def test_evaluate_on_the_tiny_simulated_world(tiny_world, model, tmp_path: Path):
     ds = open_dataset(tiny_world)
     split = make_split(ds.records)
-    result = evaluate(model, ds, split, None, tmp_path / "out", embed=EmbedSettings(decimation=20, num_points=128))
+    result = evaluate(
+        model, ds, split, None, tmp_path / "out", embed=EmbedSettings(decimation=20, num_points=128)
+    )
     assert recompute_from_csv(tmp_path / "out" / "retrievals.csv") == result["metrics"]
     assert result["problems"]["count"] == 0
     for qset in ("val", "test"):
@@ -138,12 +161,16 @@ def test_evaluate_on_the_tiny_simulated_world(tiny_world, model, tmp_path: Path)
         with_queries = [m for m, mm in s["maps"].items() if mm["n_queries"] > 0]
         assert s["mean"]["n_maps"] == len(with_queries)
         for m, mm in s["maps"].items():
-            assert mm["n_queries"] == len(split.queries(m, qset)) and mm["db_size"] == len(split.database(m))
+            assert mm["n_queries"] == len(split.queries(m, qset)) and mm["db_size"] == len(
+                split.database(m)
+            )
             if mm["n_queries"] == 0:  # every query unmatched: no recall, but still a precision
                 assert mm["radii"]["18"]["recall@1"] is None and mm["n_unmatched"] > 0
         mean = s["mean"]["radii"]["18"]["recall@1"]
         if with_queries:
-            assert mean == pytest.approx(np.mean([s["maps"][m]["radii"]["18"]["recall@1"] for m in with_queries]))
+            assert mean == pytest.approx(
+                np.mean([s["maps"][m]["radii"]["18"]["recall@1"] for m in with_queries])
+            )
         else:  # no map has a matched query: no MAR either
             assert mean is None
 
@@ -155,7 +182,9 @@ def test_quick_recall_matches_full_evaluation(world, model, tmp_path: Path):
     full = evaluate(model, ds, split, None, tmp_path / "e", embed=EMBED)["metrics"]["sets"]["val"]
     assert quick["recall@1/18m"] == pytest.approx(full["mean"]["radii"]["18"]["recall@1"])
     assert quick["recall@1/2m"] == pytest.approx(full["mean"]["radii"]["2"]["recall@1"])
-    assert quick["town/recall@1/18m"] == pytest.approx(full["maps"]["town"]["radii"]["18"]["recall@1"])
+    assert quick["town/recall@1/18m"] == pytest.approx(
+        full["maps"]["town"]["radii"]["18"]["recall@1"]
+    )
     assert quick["n_queries"] == full["mean"]["n_queries"] and quick["n_problems"] == 1
     assert not list(Path(tmp_path).glob("*.json"))  # quick_recall writes nothing
 
@@ -167,38 +196,62 @@ def run_dir(world, tmp_path_factory) -> Path:
     from placecell.runs import create_run
     from placecell.training.checkpoint import save_checkpoint
 
-    cfg = load_config(None, [f"data.dataroot={world}", "augment.decimation=2", "augment.num_points=96",
-                             "eval.batch_size=8"])
-    cfg.model = TINY
+    cfg = load_config(
+        None,
+        [
+            f"data.dataroot={world}",
+            "augment.decimation=2",
+            "augment.num_points=96",
+            "eval.batch_size=8",
+        ],
+    )
+    cfg.model = MODEL
     split = make_split(open_dataset(world).records)
     run = create_run(tmp_path_factory.mktemp("runs"), "t", dump(cfg))
-    net = build_model(TINY, split.classes.num_classes, seed=0)
-    save_checkpoint(run.last, {"model": net.state_dict(), "config": cfg.model_dump(mode="json"), "epoch": 1,
-                               "classes": split.classes.to_dict(), "class_checksum": split.classes.checksum(),
-                               "num_classes": split.classes.num_classes})
+    net = build_model(MODEL, split.classes.num_classes, seed=0)
+    save_checkpoint(
+        run.last,
+        {
+            "model": net.state_dict(),
+            "config": cfg.model_dump(mode="json"),
+            "epoch": 1,
+            "classes": split.classes.to_dict(),
+            "class_checksum": split.classes.checksum(),
+            "num_classes": split.classes.num_classes,
+        },
+    )
     return run.root
 
 
 def test_evaluate_checkpoint_uses_the_run_settings(run_dir):
-    from placecell.evaluate import evaluate_checkpoint
+    from placecell.evaluation.evaluate import evaluate_checkpoint
 
     result = evaluate_checkpoint(run_dir)
     out = run_dir / "eval-last"
     assert Path(result["out_dir"]) == out and (out / "metrics.json").is_file()
     assert result["checkpoint"]["epoch"] == 1
     assert result["embedding"]["decimation"] == 2 and result["embedding"]["num_points"] == 96
-    assert recompute_from_csv(out / "retrievals.csv") == json.loads((out / "metrics.json").read_text())["metrics"]
+    assert (
+        recompute_from_csv(out / "retrievals.csv")
+        == json.loads((out / "metrics.json").read_text())["metrics"]
+    )
     # the evaluation keeps its database index, ready for localize, with how its vectors were made
-    from placecell.index import PlaceIndex
+    from placecell.evaluation.index import PlaceIndex
 
-    kept = PlaceIndex.load(out / "index", expect_model_checksum=result["model_checksum"],
-                           expect_class_checksum=result["class_checksum"])
-    assert kept.schema["counts"] == result["index"]["counts"] and kept.schema["embedding"] == result["embedding"]
+    kept = PlaceIndex.load(
+        out / "index",
+        expect_model_checksum=result["model_checksum"],
+        expect_class_checksum=result["class_checksum"],
+    )
+    assert (
+        kept.schema["counts"] == result["index"]["counts"]
+        and kept.schema["embedding"] == result["embedding"]
+    )
 
 
 def test_evaluate_checkpoint_refuses_other_data(run_dir, tmp_path: Path):
-    from placecell.data.record import DataError
-    from placecell.evaluate import evaluate_checkpoint
+    from placecell.errors import DataError
+    from placecell.evaluation.evaluate import evaluate_checkpoint
 
     other = write_folder_world(tmp_path / "other", per_map=20)
     with pytest.raises(DataError, match="allow-other-data"):
@@ -213,25 +266,78 @@ def test_cli_evaluate_index_localize(run_dir, world, tmp_path: Path):
     runner = CliRunner()
     res = runner.invoke(app, ["evaluate", "--run", str(run_dir), "--out", str(tmp_path / "ev")])
     assert res.exit_code == 0, res.output
-    assert "Recall@1" in res.output and "town" in res.output and (tmp_path / "ev" / "metrics.md").is_file()
-    res = runner.invoke(app, ["index", "--checkpoint", str(run_dir), "--out", str(tmp_path / "idx"), "--kind", "hnsw"])
+    assert (
+        "Recall@1" in res.output
+        and "town" in res.output
+        and (tmp_path / "ev" / "metrics.md").is_file()
+    )
+    res = runner.invoke(
+        app,
+        ["index", "--checkpoint", str(run_dir), "--out", str(tmp_path / "idx"), "--kind", "hnsw"],
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "idx" / "schema.json").is_file()
-    scan = world / "village_004.bin"  # a database scan: the same eval view, so it finds itself first
-    res = runner.invoke(app, ["localize", "--index", str(tmp_path / "idx"), "--checkpoint", str(run_dir),
-                              str(scan), "--k", "3", "--json"])
+    scan = (
+        world / "village_004.bin"
+    )  # a database scan: the same eval view, so it finds itself first
+    res = runner.invoke(
+        app,
+        [
+            "localize",
+            "--index",
+            str(tmp_path / "idx"),
+            "--checkpoint",
+            str(run_dir),
+            str(scan),
+            "--k",
+            "3",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     hits = json.loads(res.output)["results"]
-    assert len(hits) == 3 and hits[0]["token"] == "village_004.bin" and hits[0]["score"] == pytest.approx(1.0, abs=1e-5)
-    res = runner.invoke(app, ["localize", "--index", str(tmp_path / "ev" / "index"), "--checkpoint", str(run_dir),
-                              str(scan), "--k", "3", "--json"])  # the index that evaluate kept serves the same
+    assert (
+        len(hits) == 3
+        and hits[0]["token"] == "village_004.bin"
+        and hits[0]["score"] == pytest.approx(1.0, abs=1e-5)
+    )
+    res = runner.invoke(
+        app,
+        [
+            "localize",
+            "--index",
+            str(tmp_path / "ev" / "index"),
+            "--checkpoint",
+            str(run_dir),
+            str(scan),
+            "--k",
+            "3",
+            "--json",
+        ],
+    )  # the index that evaluate kept serves the same
     assert res.exit_code == 0, res.output
     assert [h["token"] for h in json.loads(res.output)["results"]][:1] == ["village_004.bin"]
-    res = runner.invoke(app, ["localize", "--index", str(tmp_path / "idx"), "--checkpoint", str(run_dir),
-                              str(scan), "--map", "town", "--k", "2", "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "localize",
+            "--index",
+            str(tmp_path / "idx"),
+            "--checkpoint",
+            str(run_dir),
+            str(scan),
+            "--map",
+            "town",
+            "--k",
+            "2",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert [h["map"] for h in json.loads(res.output)["results"]] == ["town", "town"]
-    res = runner.invoke(app, ["localize", "--index", str(tmp_path / "idx"), "--checkpoint", str(run_dir), str(scan)])
+    res = runner.invoke(
+        app, ["localize", "--index", str(tmp_path / "idx"), "--checkpoint", str(run_dir), str(scan)]
+    )
     assert res.exit_code == 0 and "rank" in res.output and "score" in res.output
     res = runner.invoke(app, ["evaluate", "--run", str(run_dir), "--checkpoint", str(run_dir)])
     assert res.exit_code != 0 and "exactly one" in res.output
@@ -241,16 +347,31 @@ def test_cli_localize_refuses_an_index_of_another_model(run_dir, world, tmp_path
     from typer.testing import CliRunner
 
     from placecell.cli import app
-    from placecell.data.record import DataError
-    from placecell.training.checkpoint import load_checkpoint, save_checkpoint
+    from placecell.errors import DataError
+    from placecell.models.trained import load_checkpoint
+    from placecell.training.checkpoint import save_checkpoint
 
     _, ckpt = load_checkpoint(run_dir)
     other = tmp_path / "other.pt"
-    ckpt["model"] = build_model(TINY, ckpt["num_classes"], seed=1).state_dict()
+    ckpt["model"] = build_model(MODEL, ckpt["num_classes"], seed=1).state_dict()
     save_checkpoint(other, {k: v for k, v in ckpt.items() if k != "format"})
     runner = CliRunner()
-    assert runner.invoke(app, ["index", "--checkpoint", str(run_dir), "--out", str(tmp_path / "idx")]).exit_code == 0
-    res = runner.invoke(app, ["localize", "--index", str(tmp_path / "idx"), "--checkpoint", str(other),
-                              str(world / "town_000.bin")])
+    assert (
+        runner.invoke(
+            app, ["index", "--checkpoint", str(run_dir), "--out", str(tmp_path / "idx")]
+        ).exit_code
+        == 0
+    )
+    res = runner.invoke(
+        app,
+        [
+            "localize",
+            "--index",
+            str(tmp_path / "idx"),
+            "--checkpoint",
+            str(other),
+            str(world / "town_000.bin"),
+        ],
+    )
     assert isinstance(res.exception, DataError)
     assert str(tmp_path / "idx") in str(res.exception) and "placecell index" in str(res.exception)

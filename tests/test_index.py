@@ -1,4 +1,5 @@
-"""PlaceIndex: real FAISS, per-map isolation, exact = brute force, folder round trip and validation."""
+"""PlaceIndex: real FAISS, per-map isolation, exact = brute force,
+folder round trip and validation."""
 
 from __future__ import annotations
 
@@ -9,16 +10,25 @@ import numpy as np
 import pytest
 import torch
 
-from placecell.data.record import DataError, ScanRecord
-from placecell.index import PlaceIndex, model_checksum
-from placecell.labels import ClassSpace
+from placecell.data.base import ScanRecord
+from placecell.errors import DataError
+from placecell.evaluation.index import PlaceIndex, model_checksum
+from placecell.places.labels import ClassSpace
 
 
 def records(n: int, maps=("alpha", "beta"), seed: int = 0) -> list[ScanRecord]:
     rng = np.random.default_rng(seed)
     return [
-        ScanRecord(f"tok{i}", maps[i % len(maps)], "s0", i, float(rng.uniform(-50, 50)), float(rng.uniform(-50, 50)),
-                   float(rng.uniform(-3, 3)), Path(f"{i}.bin"))
+        ScanRecord(
+            f"tok{i}",
+            maps[i % len(maps)],
+            "s0",
+            i,
+            float(rng.uniform(-50, 50)),
+            float(rng.uniform(-50, 50)),
+            float(rng.uniform(-3, 3)),
+            Path(f"{i}.bin"),
+        )
         for i in range(n)
     ]
 
@@ -33,7 +43,12 @@ def built():
     recs = records(60)
     vecs = unit(np.random.default_rng(0), 60, 16)
     classes = ClassSpace.from_records(recs, 1.0)
-    return recs, vecs, classes, PlaceIndex.build(vecs, recs, classes, model_checksum="m1", protocol="paper")
+    return (
+        recs,
+        vecs,
+        classes,
+        PlaceIndex.build(vecs, recs, classes, model_checksum="m1", protocol="paper"),
+    )
 
 
 def test_exact_search_equals_brute_force_and_stays_in_its_map(built):
@@ -46,7 +61,9 @@ def test_exact_search_equals_brute_force_and_stays_in_its_map(built):
         sims = queries @ vecs[rows].T
         want = rows[np.argsort(-sims, axis=1)[:, :5]]
         np.testing.assert_array_equal(got, want)
-        np.testing.assert_allclose(scores, np.sort(sims, axis=1)[:, ::-1][:, :5], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            scores, np.sort(sims, axis=1)[:, ::-1][:, :5], rtol=1e-5, atol=1e-6
+        )
         assert all(recs[i].map_name == name for i in got.ravel())
 
 
@@ -68,7 +85,10 @@ def test_fewer_database_scans_than_k_pads():
     index = PlaceIndex.build(vecs, recs, ClassSpace.from_records(recs), model_checksum="m")
     scores, rows = index.search("alpha", unit(np.random.default_rng(1), 2, 4), k=5)
     assert rows.shape == (2, 5) and (rows[:, 3:] == -1).all() and np.isnan(scores[:, 3:]).all()
-    assert index.meta.cell_xy(rows)[:, 3:].shape == (2, 2, 2) and np.isnan(index.meta.cell_xy(rows)[:, 3:]).all()
+    assert (
+        index.meta.cell_xy(rows)[:, 3:].shape == (2, 2, 2)
+        and np.isnan(index.meta.cell_xy(rows)[:, 3:]).all()
+    )
     with pytest.raises(KeyError, match="gamma"):
         index.search("gamma", np.zeros((1, 4), np.float32), 1)
 
@@ -134,7 +154,9 @@ def test_hnsw_recall_close_to_exact_and_persists(tmp_path: Path):
     vecs = unit(rng, 2000, 32)
     classes = ClassSpace.from_records(recs)
     exact = PlaceIndex.build(vecs, recs, classes, model_checksum="m")
-    hnsw = PlaceIndex.build(vecs, recs, classes, model_checksum="m", kind="hnsw", hnsw_m=16, ef_search=64)
+    hnsw = PlaceIndex.build(
+        vecs, recs, classes, model_checksum="m", kind="hnsw", hnsw_m=16, ef_search=64
+    )
     q = unit(rng, 200, 32)
     _, want = exact.search("alpha", q, 10)
     _, got = hnsw.search("alpha", q, 10)
@@ -148,8 +170,13 @@ def test_hnsw_recall_close_to_exact_and_persists(tmp_path: Path):
 
 def test_ivfpq_falls_back_to_exact_for_small_maps():
     recs = records(50, maps=("alpha",))
-    index = PlaceIndex.build(unit(np.random.default_rng(0), 50, 16), recs, ClassSpace.from_records(recs),
-                             model_checksum="m", kind="ivfpq")
+    index = PlaceIndex.build(
+        unit(np.random.default_rng(0), 50, 16),
+        recs,
+        ClassSpace.from_records(recs),
+        model_checksum="m",
+        kind="ivfpq",
+    )
     assert index.schema["maps"][0]["kind"] == "exact"
 
 

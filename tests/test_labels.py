@@ -1,4 +1,4 @@
-"""Cells, φ / φ⁻¹ and neighbour tables (placecell.labels)."""
+"""Cells, φ / φ⁻¹ and neighbour tables (placecell.places.labels)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from placecell.data.record import ScanRecord
-from placecell.labels import ClassSpace
+from placecell.data.base import ScanRecord
+from placecell.places.labels import ClassSpace
 
 
 def rec(x: float, y: float, map_name: str = "a", token: str | None = None) -> ScanRecord:
@@ -18,22 +18,39 @@ def rec(x: float, y: float, map_name: str = "a", token: str | None = None) -> Sc
     return ScanRecord(token, map_name, "s", 0, x, y, 0.0, Path(f"{token}.bin"))
 
 
-def random_records(rng: np.random.Generator, n: int, maps=("a", "b", "c"), span: float = 12.0) -> list[ScanRecord]:
+def random_records(
+    rng: np.random.Generator, n: int, maps=("a", "b", "c"), span: float = 12.0
+) -> list[ScanRecord]:
     xy = rng.uniform(-span, span, size=(n, 2))
     names = rng.choice(list(maps), size=n)
-    return [rec(float(x), float(y), str(m), token=f"t{i}") for i, ((x, y), m) in enumerate(zip(xy, names))]
+    return [
+        rec(float(x), float(y), str(m), token=f"t{i}")
+        for i, ((x, y), m) in enumerate(zip(xy, names))
+    ]
 
 
 def test_phi_is_lexicographic_rank_of_kx_ky_m():
-    recs = [rec(3.2, 0.1, "b"), rec(-0.5, 7.9, "a"), rec(3.7, 0.9, "a"), rec(3.2, 0.1, "a"), rec(-0.1, 7.0, "b")]
+    recs = [
+        rec(3.2, 0.1, "b"),
+        rec(-0.5, 7.9, "a"),
+        rec(3.7, 0.9, "a"),
+        rec(3.2, 0.1, "a"),
+        rec(-0.1, 7.0, "b"),
+    ]
     space = ClassSpace.from_records(recs)
     assert space.map_names == ["a", "b"]
-    expected = sorted({(int(np.floor(r.x)), int(np.floor(r.y)), ["a", "b"].index(r.map_name)) for r in recs})
+    expected = sorted(
+        {(int(np.floor(r.x)), int(np.floor(r.y)), ["a", "b"].index(r.map_name)) for r in recs}
+    )
     assert [tuple(c) for c in space.cells.tolist()] == expected
     assert space.num_classes == len(expected) == 4
     ids = space.class_ids(recs)
     for r, i in zip(recs, ids):
-        assert tuple(space.cell([i])[0]) == (int(np.floor(r.x)), int(np.floor(r.y)), ["a", "b"].index(r.map_name))
+        assert tuple(space.cell([i])[0]) == (
+            int(np.floor(r.x)),
+            int(np.floor(r.y)),
+            ["a", "b"].index(r.map_name),
+        )
     # (3, 0) on map a and on map b are different classes, adjacent in φ order
     assert ids[2] == ids[3] and ids[0] == ids[3] + 1
 
@@ -62,9 +79,17 @@ def test_cell_boundaries_negative_coordinates_and_cell_size():
 
 
 def test_unknown_cells_and_maps_get_minus_one():
-    space = ClassSpace.from_records([rec(0.5, 0.5, "a"), rec(5.5, 5.5, "b")], map_names=["a", "b", "c"])
+    space = ClassSpace.from_records(
+        [rec(0.5, 0.5, "a"), rec(5.5, 5.5, "b")], map_names=["a", "b", "c"]
+    )
     assert space.map_names == ["a", "b", "c"]
-    queries = [rec(0.5, 0.5, "b"), rec(5.5, 5.5, "b"), rec(100.0, 0.5, "a"), rec(0.5, 0.5, "zz"), rec(0.2, 0.9, "c")]
+    queries = [
+        rec(0.5, 0.5, "b"),
+        rec(5.5, 5.5, "b"),
+        rec(100.0, 0.5, "a"),
+        rec(0.5, 0.5, "zz"),
+        rec(0.2, 0.9, "c"),
+    ]
     assert space.class_ids(queries).tolist() == [-1, 1, -1, -1, -1]
     with pytest.raises(IndexError):
         space.cell([2])
@@ -76,8 +101,11 @@ def brute_neighbours(space: ClassSpace, r: int) -> list[list[int]]:
     index = {tuple(c): i for i, c in enumerate(space.cells.tolist())}
     rows = []
     for kx, ky, m in space.cells.tolist():
-        found = [index[(kx + dx, ky + dy, m)] for dx, dy in itertools.product(range(-r, r + 1), repeat=2)
-                 if (dx, dy) != (0, 0) and (kx + dx, ky + dy, m) in index]
+        found = [
+            index[(kx + dx, ky + dy, m)]
+            for dx, dy in itertools.product(range(-r, r + 1), repeat=2)
+            if (dx, dy) != (0, 0) and (kx + dx, ky + dy, m) in index
+        ]
         rows.append(sorted(found))
     return rows
 
@@ -103,7 +131,9 @@ def test_neighbour_table_same_map_only_and_excludes_self():
     space = ClassSpace.from_records(recs)
     table = space.neighbour_table(1)
     ids = space.class_ids(recs)
-    assert table[ids[0]].tolist() == [ids[2]] + [-1] * 7  # (1,0,b) is on the other map; (3,0) too far
+    assert (
+        table[ids[0]].tolist() == [ids[2]] + [-1] * 7
+    )  # (1,0,b) is on the other map; (3,0) too far
     assert table[ids[1]].tolist() == [-1] * 8
     assert table[ids[3]].tolist() == [-1] * 8
     assert space.neighbour_table(0).shape == (4, 0)
@@ -124,7 +154,9 @@ def test_dict_round_trip_json_and_checksum():
     d = json.loads(json.dumps(space.to_dict()))
     back = ClassSpace.from_dict(d)
     assert back == space and back.checksum() == space.checksum()
-    listed = ClassSpace.from_dict({"cell_size": 0.5, "map_names": space.map_names, "cells": space.cells.tolist()})
+    listed = ClassSpace.from_dict(
+        {"cell_size": 0.5, "map_names": space.map_names, "cells": space.cells.tolist()}
+    )
     assert listed == space
     other = ClassSpace.from_records(random_records(rng, 200), cell_size=0.5)
     assert other.checksum() != space.checksum()

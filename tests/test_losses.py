@@ -9,13 +9,16 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from placecell.labels import ClassSpace
-from placecell.losses import LossConfig, MaskedCrossEntropy, build_loss, mask_neighbours
+from placecell.config import LossConfig
+from placecell.losses import MaskedCrossEntropy, build_loss, mask_neighbours
+from placecell.places.labels import ClassSpace
 
 NB = torch.tensor([[1, 2, -1], [0, -1, -1], [0, 3, -1], [2, -1, -1], [-1, -1, -1]])  # 5 classes
 
 
-def logits_and_targets(seed: int = 0, classes: int = 5, batch: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
+def logits_and_targets(
+    seed: int = 0, classes: int = 5, batch: int = 6
+) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     z = torch.randn(batch, classes, generator=g) * 3
     t = torch.randint(0, classes, (batch,), generator=g)
@@ -87,13 +90,18 @@ def test_arcface_reduces_to_its_formula_on_both_sides_of_pi() -> None:
     assert math.acos(-0.95) + m > math.pi
     target_1 = -0.95 - m * math.sin(m)  # past π: the monotone continuation
     rows = [[target_0, 0.1, -0.3], [-0.2, target_1, 0.4]]
-    want = sum(-(s * r[i] - math.log(sum(math.exp(s * v) for v in r))) for i, r in zip([0, 1], rows)) / 2
+    want = (
+        sum(-(s * r[i] - math.log(sum(math.exp(s * v) for v in r))) for i, r in zip([0, 1], rows))
+        / 2
+    )
     assert loss.item() == pytest.approx(want, rel=1e-5)
 
 
 @pytest.mark.parametrize("margin", ["cosface", "arcface"])
 def test_margins_stay_finite_at_the_edges(margin: str) -> None:
-    cos = torch.tensor([[1.0, -1.0, 0.3, 1.0, -1.0], [-1.0, 1.0, 1.0, 0.0, 0.2]], requires_grad=True)
+    cos = torch.tensor(
+        [[1.0, -1.0, 0.3, 1.0, -1.0], [-1.0, 1.0, 1.0, 0.0, 0.2]], requires_grad=True
+    )
     t = torch.tensor([0, 2])  # target cosines exactly +1 and +1, others at the extremes
     loss = MaskedCrossEntropy(NB, margin=margin)(cos, t)
     loss.backward()
@@ -112,7 +120,9 @@ def test_margin_only_lowers_the_target_logit() -> None:
 
 
 def test_works_with_the_class_space_neighbour_table() -> None:
-    cells = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 0], [1, 1, 0], [5, 5, 0]])  # φ order; row 1: map b
+    cells = np.array(
+        [[0, 0, 0], [0, 0, 1], [0, 1, 0], [1, 1, 0], [5, 5, 0]]
+    )  # φ order; row 1: map b
     space = ClassSpace(1.0, ["a", "b"], cells)
     loss = MaskedCrossEntropy(space.neighbour_table(1))
     z = torch.zeros(1, 5, requires_grad=True)

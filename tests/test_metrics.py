@@ -7,22 +7,46 @@ import math
 import numpy as np
 import pytest
 
-from placecell import metrics as M
+from placecell.evaluation import metrics as M
 
 
-def make_retrievals(true_xy, cell_xy, pose_xy=None, score=None, maps=None, matched=None, db_size=None,
-                    positives=None, radii=(2.0, 5.0)) -> M.Retrievals:
+def make_retrievals(
+    true_xy,
+    cell_xy,
+    pose_xy=None,
+    score=None,
+    maps=None,
+    matched=None,
+    db_size=None,
+    positives=None,
+    radii=(2.0, 5.0),
+) -> M.Retrievals:
     true_xy = np.asarray(true_xy, dtype=np.float64)
     cell_xy = np.asarray(cell_xy, dtype=np.float64)
     q, k = cell_xy.shape[:2]
     pose_xy = cell_xy if pose_xy is None else np.asarray(pose_xy, dtype=np.float64)
-    score = np.tile(-np.arange(k, dtype=np.float64), (q, 1)) if score is None else np.asarray(score, dtype=np.float64)
-    positives = np.ones((q, len(radii)), dtype=np.int64) if positives is None else np.asarray(positives)
+    score = (
+        np.tile(-np.arange(k, dtype=np.float64), (q, 1))
+        if score is None
+        else np.asarray(score, dtype=np.float64)
+    )
+    positives = (
+        np.ones((q, len(radii)), dtype=np.int64) if positives is None else np.asarray(positives)
+    )
     return M.Retrievals(
-        [f"q{i}" for i in range(q)], list(maps or ["a"] * q), ["val"] * q,
-        np.ones(q, bool) if matched is None else np.asarray(matched, bool), true_xy,
-        np.full(q, 100 if db_size is None else db_size, dtype=np.int64), positives, positives,
-        [[f"d{i}_{j}" for j in range(k)] for i in range(q)], cell_xy, pose_xy, score, tuple(radii),
+        [f"q{i}" for i in range(q)],
+        list(maps or ["a"] * q),
+        ["val"] * q,
+        np.ones(q, bool) if matched is None else np.asarray(matched, bool),
+        true_xy,
+        np.full(q, 100 if db_size is None else db_size, dtype=np.int64),
+        positives,
+        positives,
+        [[f"d{i}_{j}" for j in range(k)] for i in range(q)],
+        cell_xy,
+        pose_xy,
+        score,
+        tuple(radii),
     )
 
 
@@ -35,7 +59,9 @@ def test_recall_at_k_and_radius_exactly_as_defined():
     assert M.recall(d, 2, 5.0) == pytest.approx(2 / 3)
     assert M.recall(d, 3, 10.0) == pytest.approx(1.0)
     assert M.recall(d, 1, 0.5) == 0.0
-    assert M.recall_curve(d, np.array([1, 2, 3]), 2.0).tolist() == pytest.approx([1 / 3, 1 / 3, 2 / 3])
+    assert M.recall_curve(d, np.array([1, 2, 3]), 2.0).tolist() == pytest.approx(
+        [1 / 3, 1 / 3, 2 / 3]
+    )
     # the boundary counts (≤ R), NaN padding never does, K beyond the list is fine
     assert M.hits(np.array([[2.0]]), 1, 2.0).tolist() == [True]
     assert M.hits(np.array([[np.nan, 1.0]]), 1, 2.0).tolist() == [False]
@@ -67,7 +93,8 @@ def test_one_percent_k_both_conventions():
 
 
 def test_one_percent_recalls_use_their_own_k():
-    # 4 queries; the first hit sits at rank 3 (0-based 2) for every query: db 250 → K=2 (miss), classes 300 → K=3
+    # 4 queries; the first hit sits at rank 3 (0-based 2) for
+    # every query: db 250 → K=2 (miss), classes 300 → K=3
     cell = np.full((4, 5, 2), 100.0)
     cell[:, 2] = 0.0
     ret = make_retrievals(np.zeros((4, 2)), cell, db_size=250)
@@ -104,13 +131,17 @@ def test_chance_level_matches_monte_carlo():
             est[i] = np.mean(np.any(draws < p[i], axis=1))  # scans 0..p-1 are the positives
         assert exact == pytest.approx(est, abs=0.03)
     assert M.chance_recall(np.array([10]), np.array([2]), 1)[0] == pytest.approx(0.2)
-    assert M.chance_recall(np.array([10]), np.array([2]), 2)[0] == pytest.approx(1 - (8 * 7) / (10 * 9))
+    assert M.chance_recall(np.array([10]), np.array([2]), 2)[0] == pytest.approx(
+        1 - (8 * 7) / (10 * 9)
+    )
     assert M.chance_recall(np.array([10]), np.array([0]), 5)[0] == 0.0
     assert M.chance_recall(np.array([10]), np.array([9]), 2)[0] == 1.0
 
 
 def test_chance_is_reported_beside_recall():
-    ret = make_retrievals(np.zeros((2, 2)), np.zeros((2, 1, 2)), db_size=10, positives=[[2, 4], [2, 4]])
+    ret = make_retrievals(
+        np.zeros((2, 2)), np.zeros((2, 1, 2)), db_size=10, positives=[[2, 4], [2, 4]]
+    )
     row = M.summarize(ret, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]
     assert row["2"]["chance@1"] == pytest.approx(0.2)
     assert row["5"]["chance@1"] == pytest.approx(0.4)
@@ -135,8 +166,13 @@ def test_f1max_on_a_hand_case():
 def test_f1max_counts_unmatched_queries_as_false_positives():
     # two matched queries found (score 0.9, 0.8); an unmatched one with nothing near scores 0.85
     cell = np.array([[[0.0, 0.0]], [[0.0, 0.0]], [[100.0, 0.0]]])
-    ret = make_retrievals(np.zeros((3, 2)), cell, score=[[0.9], [0.8], [0.85]], matched=[1, 1, 0],
-                          positives=[[1, 1], [1, 1], [0, 0]])
+    ret = make_retrievals(
+        np.zeros((3, 2)),
+        cell,
+        score=[[0.9], [0.8], [0.85]],
+        matched=[1, 1, 0],
+        positives=[[1, 1], [1, 1], [0, 0]],
+    )
     row = M.summarize(ret, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
     assert row["recall@1"] == 1.0  # recall ignores the unmatched query
     # τ = 0.9: P 1, R 1/2 → F1 2/3; τ = 0.8: P 2/3, R 1 → F1 0.8
@@ -155,9 +191,14 @@ def test_csv_round_trip_reproduces_every_metric():
     rng = np.random.default_rng(1)
     q, k = 30, 12
     ret = make_retrievals(
-        rng.normal(0, 10, (q, 2)), rng.normal(0, 10, (q, k, 2)), pose_xy=rng.normal(0, 10, (q, k, 2)),
-        score=np.sort(rng.random((q, k)), axis=1)[:, ::-1], maps=["a", "b", "c"] * 10,
-        matched=rng.random(q) > 0.2, db_size=900, positives=rng.integers(0, 30, (q, 2)),
+        rng.normal(0, 10, (q, 2)),
+        rng.normal(0, 10, (q, k, 2)),
+        pose_xy=rng.normal(0, 10, (q, k, 2)),
+        score=np.sort(rng.random((q, k)), axis=1)[:, ::-1],
+        maps=["a", "b", "c"] * 10,
+        matched=rng.random(q) > 0.2,
+        db_size=900,
+        positives=rng.integers(0, 30, (q, 2)),
     )
     ret.score[0, -2:] = np.nan  # padding survives
     ret.cell_xy[0, -2:] = np.nan
@@ -177,7 +218,11 @@ def test_csv_round_trip_reproduces_every_metric():
 
 def test_precision_recall_counts_at_f1max_are_the_definition():
     # 5 queries, all with a positive within R; top-1 correct for the 1st, 2nd and 4th by score
-    best = M.f1_max(np.array([0.9, 0.8, 0.7, 0.6, 0.5]), np.array([True, True, False, True, False]), num_positives=5)
+    best = M.f1_max(
+        np.array([0.9, 0.8, 0.7, 0.6, 0.5]),
+        np.array([True, True, False, True, False]),
+        num_positives=5,
+    )
     assert (best["positives"], best["accepted"], best["true_positives"]) == (5, 4, 3)  # τ = 0.6
     assert best["precision"] == pytest.approx(3 / 4) and best["recall"] == pytest.approx(3 / 5)
     assert best["f1max"] == pytest.approx(2 * 0.75 * 0.6 / 1.35) and best["threshold"] == 0.6
@@ -190,23 +235,46 @@ def test_a_high_scoring_unmatched_query_lowers_precision_not_recall():
     cell = [[[0.0, 0.0]], [[0.0, 0.0]], [[50.0, 0.0]]]
     alone = make_retrievals(np.zeros((3, 2)), cell, score=[[0.9], [0.8], [0.3]])
     base = M.summarize(alone, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
-    assert (base["pr_precision"], base["pr_recall"], base["pr_threshold"]) == (1.0, pytest.approx(2 / 3), 0.8)
+    assert (base["pr_precision"], base["pr_recall"], base["pr_threshold"]) == (
+        1.0,
+        pytest.approx(2 / 3),
+        0.8,
+    )
     assert base["pr_unmatched_accepted"] == 0
     # the same plus an unmatched query (no database scan within R) whose wrong top-1 scores 0.95
-    both = make_retrievals(np.zeros((4, 2)), [*cell, [[80.0, 0.0]]], score=[[0.9], [0.8], [0.3], [0.95]],
-                           matched=[1, 1, 1, 0], positives=[[1, 1], [1, 1], [1, 1], [0, 0]])
+    both = make_retrievals(
+        np.zeros((4, 2)),
+        [*cell, [[80.0, 0.0]]],
+        score=[[0.9], [0.8], [0.3], [0.95]],
+        matched=[1, 1, 1, 0],
+        positives=[[1, 1], [1, 1], [1, 1], [0, 0]],
+    )
     row = M.summarize(both, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
-    assert row["recall@1"] == base["recall@1"] == pytest.approx(2 / 3)  # Recall@1 ignores unmatched queries
+    assert (
+        row["recall@1"] == base["recall@1"] == pytest.approx(2 / 3)
+    )  # Recall@1 ignores unmatched queries
     assert row["pr_threshold"] == 0.8 and row["pr_accepted"] == 3 and row["pr_true_positives"] == 2
-    assert row["pr_precision"] == pytest.approx(2 / 3) and row["pr_precision"] < base["pr_precision"]
+    assert (
+        row["pr_precision"] == pytest.approx(2 / 3) and row["pr_precision"] < base["pr_precision"]
+    )
     assert row["pr_recall"] == base["pr_recall"] and row["pr_positives"] == 3  # same denominator
     assert row["pr_f1max"] < base["pr_f1max"] and row["pr_unmatched_accepted"] == 1
 
 
 def test_an_unmatched_query_found_within_r_is_a_true_positive():
-    # unmatched (its cell holds no database scan) but a neighbouring cell's scan lies 1.5 m away and is found
-    ret = make_retrievals(np.zeros((2, 2)), [[[0.5, 0.0]], [[1.5, 0.0]]], score=[[0.9], [0.8]], matched=[1, 0],
-                          positives=[[1, 1], [1, 1]])
+    # unmatched (its cell holds no database scan) but a
+    # neighbouring cell's scan lies 1.5 m away and is found
+    ret = make_retrievals(
+        np.zeros((2, 2)),
+        [[[0.5, 0.0]], [[1.5, 0.0]]],
+        score=[[0.9], [0.8]],
+        matched=[1, 0],
+        positives=[[1, 1], [1, 1]],
+    )
     row = M.summarize(ret, num_classes=100)["sets"]["val"]["maps"]["a"]["radii"]["2"]
-    assert row["pr_positives"] == 2 and row["pr_true_positives"] == 2  # counted in the recall denominator
-    assert row["pr_precision"] == 1.0 and row["pr_recall"] == 1.0 and row["pr_unmatched_accepted"] == 1
+    assert (
+        row["pr_positives"] == 2 and row["pr_true_positives"] == 2
+    )  # counted in the recall denominator
+    assert (
+        row["pr_precision"] == 1.0 and row["pr_recall"] == 1.0 and row["pr_unmatched_accepted"] == 1
+    )

@@ -15,8 +15,8 @@ from placecell.models import (
     SetAbstractionConfig,
     build_model,
     count_parameters,
+    sampling,
 )
-from placecell.models import sampling
 from placecell.models.sampling import ball_query, farthest_point_sample, index_points
 
 torch.set_num_threads(1)
@@ -26,7 +26,9 @@ torch.set_num_threads(1)
 PAPER_PARAMS = {16: 1.8e6, 512: 10.3e6, 1024: 19.2e6, 2048: 36.9e6, 4096: 72.4e6}
 
 
-def scans(b: int = 3, n: int = 300, seed: int = 0, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def scans(
+    b: int = 3, n: int = 300, seed: int = 0, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     pts = torch.randn(b, n, 5, generator=g, dtype=dtype) * 8
     pts[..., 2] = pts[..., 2].abs() / 4 - 1.8  # a flat-ish scene
@@ -82,7 +84,9 @@ def test_config_rejects_unknown_fields_and_bad_levels() -> None:
     with pytest.raises(ValidationError):
         ModelConfig(embeding_dim=3)  # typo
     with pytest.raises(ValidationError, match="group all"):
-        ModelConfig(levels=[SetAbstractionConfig(centroids=8, radius=1.0, neighbours=4, widths=[8])])
+        ModelConfig(
+            levels=[SetAbstractionConfig(centroids=8, radius=1.0, neighbours=4, widths=[8])]
+        )
     with pytest.raises(ValidationError, match="together"):
         SetAbstractionConfig(centroids=8, radius=1.0, widths=[8])
 
@@ -91,7 +95,12 @@ def test_resolved_fills_only_what_was_left_to_the_preset() -> None:
     cfg = ModelConfig(preset="lite", embedding_dim=64)
     assert cfg.levels is None
     r = cfg.resolved()
-    assert r.embedding_dim == 64 and r.fc_widths == [256] and r.levels is not None and len(r.levels) == 3
+    assert (
+        r.embedding_dim == 64
+        and r.fc_widths == [256]
+        and r.levels is not None
+        and len(r.levels) == 3
+    )
     assert ModelConfig().resolved().embedding_dim == 512
 
 
@@ -144,7 +153,11 @@ def textbook_encoder(enc: torch.nn.Module, points: torch.Tensor) -> torch.Tensor
     for level in enc.levels:
         cfg, b = level.cfg, xyz.shape[0]
         if cfg.group_all:
-            rel, f, centres = xyz.unsqueeze(1) / cfg.radius, feats.unsqueeze(1), xyz.new_zeros(b, 1, 3)
+            rel, f, centres = (
+                xyz.unsqueeze(1) / cfg.radius,
+                feats.unsqueeze(1),
+                xyz.new_zeros(b, 1, 3),
+            )
         else:
             centres = index_points(xyz, farthest_point_sample(xyz, cfg.centroids))
             nidx = ball_query(xyz, centres, cfg.radius, cfg.neighbours)
@@ -160,7 +173,9 @@ def textbook_encoder(enc: torch.nn.Module, points: torch.Tensor) -> torch.Tensor
 
 
 @pytest.mark.parametrize("use_intensity", [False, True])
-def test_fast_encoder_equals_the_textbook_in_value_gradient_and_bn_state(use_intensity: bool) -> None:
+def test_fast_encoder_equals_the_textbook_in_value_gradient_and_bn_state(
+    use_intensity: bool,
+) -> None:
     cfg = tiny_cfg(use_intensity=use_intensity, dropout=0.0)
     fast, ref = (build_model(cfg, 7, seed=3).double() for _ in range(2))
     with torch.no_grad():  # negative BN scales exercise the sign trick of the fused pooling

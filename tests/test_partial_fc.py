@@ -1,4 +1,5 @@
-"""Partial FC on one process: equal to the dense head + MaskedCrossEntropy, lazy rows, checkpoints."""
+"""Partial FC on one process: equal to the dense
+head + MaskedCrossEntropy, lazy rows, checkpoints."""
 
 from __future__ import annotations
 
@@ -6,10 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from placecell.heads import PartialFCHead, RowAdam, RowSGD, reshard, shard_range
-from placecell.heads.scale_layouts import grid_layout
+from helpers import restricted_reference
 from placecell.losses import MaskedCrossEntropy
-from placecell.models.heads import LinearHead, NormalizedHead
+from placecell.models.decoders import LinearHead, NormalizedHead
+from placecell.models.partial_fc import PartialFCHead, RowAdam, RowSGD, reshard, shard_range
+from placecell.models.partial_fc.scale_layouts import grid_layout
 
 DIM, C = 16, 600
 
@@ -32,31 +34,16 @@ def neighbour_batch(space, n: int = 12, seed: int = 0) -> tuple[torch.Tensor, to
 
 def dense_twin(head: PartialFCHead) -> torch.nn.Module:
     """The dense head with the same weights: LinearHead (margin none) or NormalizedHead."""
-    dense = LinearHead(DIM, head.num_classes) if head.margin == "none" else NormalizedHead(DIM, head.num_classes)
+    dense = (
+        LinearHead(DIM, head.num_classes)
+        if head.margin == "none"
+        else NormalizedHead(DIM, head.num_classes)
+    )
     with torch.no_grad():
         dense.weight.copy_(head.weight)
         if head.has_bias:
             dense.bias.copy_(head.bias)
     return dense
-
-
-def restricted_reference(weight, bias, nb, class_ids, emb, labels, margin):
-    """MaskedCrossEntropy over only the classes ``class_ids`` (the sample), its table remapped."""
-    class_ids = torch.as_tensor(class_ids).sort().values
-    pos = torch.full((weight.shape[0],), -1, dtype=torch.long)
-    pos[class_ids] = torch.arange(len(class_ids))
-    sub_nb = torch.as_tensor(nb, dtype=torch.long)[class_ids]
-    sub_nb = torch.where(sub_nb >= 0, pos[sub_nb.clamp(min=0)], -1)
-    w = weight[class_ids].detach().clone().requires_grad_()
-    e = emb.detach().clone().requires_grad_()
-    if margin == "none":
-        b = bias[class_ids].detach().clone().requires_grad_()
-        z = torch.nn.functional.linear(e, w, b)
-    else:
-        z = torch.nn.functional.linear(torch.nn.functional.normalize(e), torch.nn.functional.normalize(w))
-    loss = MaskedCrossEntropy(sub_nb, margin=margin)(z, pos[labels])
-    loss.backward()
-    return loss, e.grad, w.grad, class_ids
 
 
 @pytest.mark.parametrize("margin", ["none", "cosface", "arcface"])
@@ -81,10 +68,17 @@ def test_full_sample_equals_dense_head_and_masked_ce(space, margin) -> None:
 
 @pytest.mark.parametrize(
     "kind, kwargs",
-    [("adam", {}), ("adam", {"weight_decay": 0.01}), ("adamw", {"weight_decay": 0.05}),
-     ("sgd", {"momentum": 0.9, "weight_decay": 1e-3}), ("nesterov", {"momentum": 0.9, "nesterov": True})],
+    [
+        ("adam", {}),
+        ("adam", {"weight_decay": 0.01}),
+        ("adamw", {"weight_decay": 0.05}),
+        ("sgd", {"momentum": 0.9, "weight_decay": 1e-3}),
+        ("nesterov", {"momentum": 0.9, "nesterov": True}),
+    ],
 )
-def test_row_optimisers_equal_torch_optimisers_when_every_row_is_sampled(space, kind, kwargs) -> None:
+def test_row_optimisers_equal_torch_optimisers_when_every_row_is_sampled(
+    space, kind, kwargs
+) -> None:
     head = PartialFCHead(DIM, C, space.neighbour_table(1), seed=4)
     dense = dense_twin(head)
     if kind in ("adam", "adamw"):
@@ -117,7 +111,9 @@ def test_sampled_loss_is_masked_ce_over_the_sample(space, margin) -> None:
     ids = head.last_class_ids
     assert set(labels.tolist()) <= set(ids.tolist())  # every positive is in the sample
     assert 0.1 * C < len(ids) < 0.35 * C
-    ref_loss, ref_e, ref_w, _ = restricted_reference(head.weight, head.bias, nb, ids, emb, labels, margin)
+    ref_loss, ref_e, ref_w, _ = restricted_reference(
+        head.weight, head.bias, nb, ids, emb, labels, margin
+    )
     torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(e.grad, ref_e, rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(head.last_batch.rows.grad[:, :DIM], ref_w, rtol=1e-4, atol=1e-6)
@@ -142,7 +138,9 @@ def test_another_samples_positive_is_masked_when_it_neighbours_the_target(space)
 
 
 def test_hard_negatives_are_the_ring_just_outside_the_mask(space) -> None:
-    head = PartialFCHead.from_space(space, DIM, radius=1, hard_negatives=True, sample_rate=0.01, seed=7)
+    head = PartialFCHead.from_space(
+        space, DIM, radius=1, hard_negatives=True, sample_rate=0.01, seed=7
+    )
     emb, labels = neighbour_batch(space)
     head(emb, labels)
     ids = set(head.last_class_ids.tolist())
@@ -176,7 +174,9 @@ def test_rows_are_updated_lazily_with_their_own_step_counts(space) -> None:
     untouched = torch.ones(C, dtype=torch.bool)
     untouched[s1] = False
     assert torch.equal(head.rows[untouched], first_rows[untouched])
-    assert head.slot("exp_avg")[untouched].abs().sum() == 0 and head.slot("step")[untouched].sum() == 0
+    assert (
+        head.slot("exp_avg")[untouched].abs().sum() == 0 and head.slot("step")[untouched].sum() == 0
+    )
     assert head.slot("step")[s1].eq(1).all()
     torch.testing.assert_close(head.rows[s1], adam_first_step(first_rows[s1], g1))
     snapshot = head.rows.clone()
@@ -201,7 +201,9 @@ def test_row_optimiser_is_driven_by_torch_lr_schedulers(space) -> None:
     opt.step()
     sched.step()
     assert opt.param_groups[0]["lr"] == pytest.approx(0.01)
-    torch.testing.assert_close(head.rows, adam_first_step(before, grad))  # the scheduled 0.01, not 0.02
+    torch.testing.assert_close(
+        head.rows, adam_first_step(before, grad)
+    )  # the scheduled 0.01, not 0.02
 
 
 def test_adam_state_is_within_8_kib_per_class_at_512d() -> None:
@@ -235,7 +237,9 @@ def test_sampling_is_seeded_and_resumes_from_a_checkpoint(space) -> None:
     assert all(torch.equal(x, y) for x, y in zip(ref[2:], rest, strict=True))
     torch.testing.assert_close(c.rows, a.rows)
     other = PartialFCHead(DIM, C, nb, sample_rate=0.1, seed=10)
-    assert not torch.equal(run(other, RowAdam(other), range(1))[0], ref[0])  # another seed, another sample
+    assert not torch.equal(
+        run(other, RowAdam(other), range(1))[0], ref[0]
+    )  # another seed, another sample
 
 
 def test_reshard_two_three_one_gives_back_the_full_matrix(space) -> None:
@@ -247,7 +251,9 @@ def test_reshard_two_three_one_gives_back_the_full_matrix(space) -> None:
         opt.step()
     full = head.state_dict()
     two = reshard([full], 2)
-    assert [(s["class_start"], s["class_stop"]) for s in two] == [shard_range(C, 2, r) for r in range(2)]
+    assert [(s["class_start"], s["class_stop"]) for s in two] == [
+        shard_range(C, 2, r) for r in range(2)
+    ]
     three = reshard(two[::-1], 3)  # order of the inputs does not matter
     assert [len(s["rows"]["weight"]) for s in three] == [200, 200, 200]
     back = reshard(three, 1)[0]
@@ -280,7 +286,11 @@ def test_bad_inputs_get_clear_errors(space) -> None:
     RowAdam(head)
     with pytest.raises(ValueError, match="one row optimiser"):
         RowSGD(head)
-    assert head.slot_names == ["exp_avg", "exp_avg_sq", "step"]  # the refused optimiser left nothing behind
+    assert head.slot_names == [
+        "exp_avg",
+        "exp_avg_sq",
+        "step",
+    ]  # the refused optimiser left nothing behind
 
 
 @pytest.mark.parametrize("kind, eight", [("roads", 0.75), ("area", 0.9)])

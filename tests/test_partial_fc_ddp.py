@@ -1,4 +1,5 @@
-"""Partial FC sharded over 2 CPU ranks (torchrun, gloo) equals the one-process head on the same batch.
+"""Partial FC sharded over 2 CPU ranks (torchrun, gloo) equals the one-process head on the
+same batch.
 
 The test launches this file under ``torchrun --nproc_per_node 2``; each rank writes its loss,
 embedding gradient, sample and shard to ``rank<r>.pt``, and the test compares them with a
@@ -14,10 +15,10 @@ import sys
 from pathlib import Path
 
 import torch
-from test_partial_fc import restricted_reference
 
-from placecell.heads import PartialFCHead, RowAdam, reshard
-from placecell.heads.scale_layouts import grid_layout
+from helpers import restricted_reference
+from placecell.models.partial_fc import PartialFCHead, RowAdam, reshard
+from placecell.models.partial_fc.scale_layouts import grid_layout
 
 DIM, C, SIZES = 16, 601, (5, 3)  # unequal batches on the two ranks; C odd: shards of 301 and 300
 CASES = [("none", 1.0), ("cosface", 1.0), ("arcface", 1.0), ("none", 0.3), ("arcface", 0.3)]
@@ -37,7 +38,9 @@ def global_batch() -> tuple[torch.Tensor, torch.Tensor]:
 
 def make_head(margin: str, rate: float, group=None) -> PartialFCHead:
     space = grid_layout(C, maps=2, seed=1)
-    return PartialFCHead(DIM, C, space.neighbour_table(1), margin=margin, sample_rate=rate, seed=2, group=group)
+    return PartialFCHead(
+        DIM, C, space.neighbour_table(1), margin=margin, sample_rate=rate, seed=2, group=group
+    )
 
 
 def worker(out: Path) -> None:
@@ -57,8 +60,15 @@ def worker(out: Path) -> None:
         loss.backward()
         ids, grad_rows = head.last_class_ids.clone(), head.last_batch.rows.grad.clone()
         opt.step()
-        results.append({"loss": loss.detach(), "emb_grad": e.grad, "ids": ids, "grad_rows": grad_rows,
-                        "state": head.state_dict()})
+        results.append(
+            {
+                "loss": loss.detach(),
+                "emb_grad": e.grad,
+                "ids": ids,
+                "grad_rows": grad_rows,
+                "state": head.state_dict(),
+            }
+        )
     torch.save(results, out / f"rank{rank}.pt")
     dist.destroy_process_group()
 
@@ -68,7 +78,10 @@ def test_two_gloo_ranks_match_one_process(tmp_path: Path) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parent)}
     proc = subprocess.run(
         [torchrun, "--standalone", "--nproc_per_node", "2", __file__, str(tmp_path)],
-        env=env, capture_output=True, text=True, timeout=300,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     ranks = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
@@ -88,7 +101,9 @@ def test_two_gloo_ranks_match_one_process(tmp_path: Path) -> None:
             opt.step()
             torch.testing.assert_close(got[0]["loss"], loss.detach(), rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(grad_e, e.grad, rtol=1e-4, atol=1e-6)
-            torch.testing.assert_close(torch.cat([g["grad_rows"] for g in got]), grad_rows, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(
+                torch.cat([g["grad_rows"] for g in got]), grad_rows, rtol=1e-4, atol=1e-6
+            )
             # after one Adam step the two shards, re-sharded to one, are the one-process head
             joined = reshard(reshard([g["state"] for g in got], 3), 1)[0]
             for key, tensor in single.state_dict()["rows"].items():

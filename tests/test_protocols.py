@@ -1,4 +1,4 @@
-"""Protocols paper / lcpr / holdout (placecell.protocols), on small synthetic record sets."""
+"""Protocols paper / lcpr / holdout (placecell.places.protocols), on small synthetic record sets."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from placecell.data.record import DataError, ScanRecord
-from placecell.protocols import greedy_database, lcpr_map_split, make_split, time_split
+from placecell.data.base import ScanRecord
+from placecell.errors import DataError
+from placecell.places.protocols import greedy_database, lcpr_map_split, make_split, time_split
 
 MAPS = {"boston": 4, "queens": 3, "village": 2}  # map -> number of scenes
 
@@ -27,8 +28,17 @@ def world(seed: int = 0, keyframes: int = 17, test_scenes: int = 1) -> list[Scan
             t0 = 10**9 * (m + 1) + s * 10**8 + int(rng.integers(0, 10**6))
             x0 = rng.uniform(-5, 5)
             for k in range(keyframes):
-                out.append(rec(f"{name}-{s}-{k}", name, x0 + 1.3 * k + rng.normal(0, 0.3), rng.normal(0, 1.0),
-                               t0 + 500_000 * k, scene=f"{name}-scene-{s}", split=split))
+                out.append(
+                    rec(
+                        f"{name}-{s}-{k}",
+                        name,
+                        x0 + 1.3 * k + rng.normal(0, 0.3),
+                        rng.normal(0, 1.0),
+                        t0 + 500_000 * k,
+                        scene=f"{name}-scene-{s}",
+                        split=split,
+                    )
+                )
     return out
 
 
@@ -38,18 +48,28 @@ def test_paper_split_is_floor_90_percent_per_map_in_time_order():
     split = make_split(shuffled)
     assert split.protocol == "paper" and sorted(split.maps) == sorted(MAPS)
     for name, ms in split.maps.items():
-        trainval = sorted((r for r in recs if r.map_name == name and r.split == "trainval"), key=lambda r: r.timestamp)
+        trainval = sorted(
+            (r for r in recs if r.map_name == name and r.split == "trainval"),
+            key=lambda r: r.timestamp,
+        )
         n = len(trainval)
         assert len(ms.train) == n * 9 // 10 == int(np.floor(0.9 * n))
         assert [r.token for r in ms.train + ms.val] == [r.token for r in trainval]
         assert ms.database == ms.train
         assert split.database(name) == ms.train
     assert make_split(recs).train_records() == split.train_records()  # input order does not matter
-    assert split.classes.num_classes == len({tuple(c) for c in split.classes.cells_of(split.train_records()).tolist()})
+    assert split.classes.num_classes == len(
+        {tuple(c) for c in split.classes.cells_of(split.train_records()).tolist()}
+    )
 
 
 def test_table1_counts_floor_rule():
-    for n, expected in [(18785, 16906), (7308, 6577), (3427, 3084), (4629, 4166)]:  # paper's Table 1
+    for n, expected in [
+        (18785, 16906),
+        (7308, 6577),
+        (3427, 3084),
+        (4629, 4166),
+    ]:  # paper's Table 1
         early, late = time_split(list(range(n)))
         assert len(early) == expected and len(late) == n - expected
 
@@ -83,7 +103,9 @@ def test_matched_means_cell_has_training_scan_on_the_same_map():
     assert [r.token for r in a.test_matched] == ["ta-hit"]
     assert split.queries("a", matched=False) == a.val_unmatched
     hit = split.classes.class_ids(a.val_matched)
-    assert np.all(hit >= 0) and np.all(split.classes.class_ids(a.val_unmatched + b.val_unmatched) == -1)
+    assert np.all(hit >= 0) and np.all(
+        split.classes.class_ids(a.val_unmatched + b.val_unmatched) == -1
+    )
 
 
 def test_scene_split_keeps_scenes_whole_and_in_time_order():
@@ -108,7 +130,9 @@ def test_scene_split_cut_is_nearest_scene_boundary():
             t += 1
     early, late = time_split(recs, "scene")
     assert len(early) == 90 and {r.scene for r in late} == {"sc3"}
-    early, late = time_split(recs[:80], "scene")  # 50, 30: 80 is nearest to 72, but one scene stays in validation
+    early, late = time_split(
+        recs[:80], "scene"
+    )  # 50, 30: 80 is nearest to 72, but one scene stays in validation
     assert len(early) == 50
 
 
@@ -124,7 +148,9 @@ def brute_greedy(xy: np.ndarray, spacing: float) -> np.ndarray:
 
 def test_greedy_database_matches_brute_force():
     rng = np.random.default_rng(3)
-    xy = np.concatenate([rng.uniform(-6, 6, size=(300, 2)), np.repeat(rng.uniform(-3, 3, size=(20, 2)), 5, axis=0)])
+    xy = np.concatenate(
+        [rng.uniform(-6, 6, size=(300, 2)), np.repeat(rng.uniform(-3, 3, size=(20, 2)), 5, axis=0)]
+    )
     xy = xy[rng.permutation(len(xy))]
     xy[7] = xy[3] + [1.0, 0.0]  # exactly 1 m: LCPR (dis > 1) does not add it
     mask = greedy_database(xy, 1.0)
@@ -140,7 +166,9 @@ def test_lcpr_protocol_database_queries_and_9m_filter():
     split = make_split(recs, protocol="lcpr")
     assert split.protocol == "lcpr"
     for name, ms in split.maps.items():
-        ordered = sorted((r for r in recs if r.map_name == name), key=lambda r: (r.timestamp, r.token))
+        ordered = sorted(
+            (r for r in recs if r.map_name == name), key=lambda r: (r.timestamp, r.token)
+        )
         xy = np.array([(r.x, r.y) for r in ordered])
         mask = brute_greedy(xy, 1.0)
         assert [r.token for r in ms.database] == [r.token for r, k in zip(ordered, mask) if k]
@@ -150,7 +178,9 @@ def test_lcpr_protocol_database_queries_and_9m_filter():
         for q in ms.val:
             near = np.hypot(db[:, 0] - q.x, db[:, 1] - q.y).min() < 9.0
             assert (q in ms.val_matched) == near and (q in ms.val_unmatched) != near
-    far = next(r for r in split.maps["boston"].database if r.token == "far")  # alone: joins the database
+    far = next(
+        r for r in split.maps["boston"].database if r.token == "far"
+    )  # alone: joins the database
     assert far in split.train_records()
 
 
@@ -158,7 +188,10 @@ def test_lcpr_radius_filter_against_brute_force():
     # At LCPR's 1 m spacing every query is within 1 m of the database; a 12 m spacing lets the
     # 9 m filter bite, so its rule (strictly closer than 9 m, as LCPR's `dis < 9`) is checked.
     rng = np.random.default_rng(4)
-    recs = [rec(f"r{i}", "a", float(x), float(y), i) for i, (x, y) in enumerate(rng.uniform(-40, 40, size=(200, 2)))]
+    recs = [
+        rec(f"r{i}", "a", float(x), float(y), i)
+        for i, (x, y) in enumerate(rng.uniform(-40, 40, size=(200, 2)))
+    ]
     recs.append(rec("edge-db", "a", 500.0, 0.0, 1000))
     recs.append(rec("edge-q", "a", 509.0, 0.0, 1001))  # exactly 9 m: dropped
     ms = lcpr_map_split("a", recs, spacing=12.0, radius=9.0)
@@ -182,12 +215,17 @@ def test_holdout_trains_on_other_maps_only():
     assert split.classes.map_names == sorted(MAPS)  # map ids unchanged by holding one out
     queens_id = split.classes.map_names.index("queens")
     assert not np.any(split.classes.cells[:, 2] == queens_id)
-    trainval = sorted((r for r in recs if r.map_name == "queens" and r.split == "trainval"), key=lambda r: r.timestamp)
+    trainval = sorted(
+        (r for r in recs if r.map_name == "queens" and r.split == "trainval"),
+        key=lambda r: r.timestamp,
+    )
     n = len(trainval)
-    assert held.database == trainval[: n * 9 // 10] and held.val == trainval[n * 9 // 10:]
+    assert held.database == trainval[: n * 9 // 10] and held.val == trainval[n * 9 // 10 :]
     db_cells = {(int(np.floor(r.x)), int(np.floor(r.y))) for r in held.database}
     for q in held.val + held.test:
-        assert (q in held.val_matched + held.test_matched) == ((int(np.floor(q.x)), int(np.floor(q.y))) in db_cells)
+        assert (q in held.val_matched + held.test_matched) == (
+            (int(np.floor(q.x)), int(np.floor(q.y))) in db_cells
+        )
     paper = make_split(recs)
     for other in ("boston", "village"):
         assert split.maps[other].train == paper.maps[other].train

@@ -20,13 +20,20 @@ def beam_point(ring: int, azimuth_deg: float, rng: float, with_ring: bool = True
 
 
 def test_projection_places_points_at_their_row_and_column() -> None:
-    pts = np.array([
-        beam_point(31, 0.0, 10.0),      # highest beam, forward → row 0, column 528
-        beam_point(0, 90.0, 20.0),      # lowest beam, left → row 31, column 264
-        beam_point(12, -90.0, 30.0),    # right → row 19, column 792
-        beam_point(20, 179.9, 40.0, with_ring=False),  # no ring: elevation bins it → row 11, column 0
-        beam_point(20, 179.9, 45.0, with_ring=False),  # same pixel, farther: the nearest return wins
-    ], dtype=np.float32)
+    pts = np.array(
+        [
+            beam_point(31, 0.0, 10.0),  # highest beam, forward → row 0, column 528
+            beam_point(0, 90.0, 20.0),  # lowest beam, left → row 31, column 264
+            beam_point(12, -90.0, 30.0),  # right → row 19, column 792
+            beam_point(
+                20, 179.9, 40.0, with_ring=False
+            ),  # no ring: elevation bins it → row 11, column 0
+            beam_point(
+                20, 179.9, 45.0, with_ring=False
+            ),  # same pixel, farther: the nearest return wins
+        ],
+        dtype=np.float32,
+    )
     img = range_image(pts)
     assert img.shape == (HDL32E_ROWS, HDL32E_COLS) and img.dtype == np.float32
     assert img[0, 528] == pytest.approx(10.0, rel=1e-5)
@@ -40,21 +47,30 @@ def test_ring_column_decides_the_row_over_elevation() -> None:
     p = np.array([beam_point(5, 45.0, 12.0)], dtype=np.float32)
     p[0, 4] = 9  # the ring field says beam 9, although the geometry says beam 5
     assert range_image(p)[31 - 9, 396] == pytest.approx(12.0, rel=1e-5)
-    assert range_image(p[:, :3])[31 - 5, 396] == pytest.approx(12.0, rel=1e-5)  # xyz only: elevation
+    assert range_image(p[:, :3])[31 - 5, 396] == pytest.approx(
+        12.0, rel=1e-5
+    )  # xyz only: elevation
 
 
 def test_scene_rotation_is_a_column_shift() -> None:
     rng = np.random.default_rng(0)
     n = 3000
     rings = rng.integers(0, 32, n)
-    az = rng.integers(0, HDL32E_COLS, n) * 360.0 / HDL32E_COLS + 0.1  # inside a column, off its edges
-    pts = np.array([beam_point(int(r), a, d) for r, a, d in zip(rings, az, rng.uniform(2, 60, n))], dtype=np.float32)
+    az = (
+        rng.integers(0, HDL32E_COLS, n) * 360.0 / HDL32E_COLS + 0.1
+    )  # inside a column, off its edges
+    pts = np.array(
+        [beam_point(int(r), a, d) for r, a, d in zip(rings, az, rng.uniform(2, 60, n))],
+        dtype=np.float32,
+    )
     shifted = pts.copy()
     step = 13
     rot = np.deg2rad(step * 360.0 / HDL32E_COLS)
     c, s = np.cos(rot), np.sin(rot)
     shifted[:, 0], shifted[:, 1] = c * pts[:, 0] - s * pts[:, 1], s * pts[:, 0] + c * pts[:, 1]
-    np.testing.assert_allclose(range_image(shifted), np.roll(range_image(pts), -step, axis=1), rtol=1e-5)
+    np.testing.assert_allclose(
+        range_image(shifted), np.roll(range_image(pts), -step, axis=1), rtol=1e-5
+    )
 
 
 def test_bad_points_are_refused() -> None:
@@ -69,8 +85,9 @@ def test_bad_points_are_refused() -> None:
 @pytest.mark.parametrize("pooling", ["gem", "netvlad"])
 def test_encoder_shape_norm_and_yaw_invariance(pooling: str) -> None:
     torch.manual_seed(0)
-    enc = RangeImageEncoder(embedding_dim=32, feature_dim=64, channels=(8, 16, 32, 32, 64),
-                            pooling=pooling).eval()  # type: ignore[arg-type]
+    enc = RangeImageEncoder(
+        embedding_dim=32, feature_dim=64, channels=(8, 16, 32, 32, 64), pooling=pooling
+    ).eval()  # type: ignore[arg-type]
     images = torch.rand(2, 1, HDL32E_ROWS, 128) * 60
     images[:, :, :4] = -1.0  # empty rows, as the sky gives
     with torch.no_grad():
@@ -89,7 +106,9 @@ def test_full_size_encoder_parameter_count_and_unnormalised_output() -> None:
     n_params = sum(p.numel() for p in enc.parameters())
     print(f"RangeImageEncoder() parameters: {n_params:,}")
     assert 500_000 < n_params < 2_000_000  # a small model: defaults give ~1.2 M
-    img = torch.from_numpy(range_image(np.random.default_rng(1).normal(0, 20, (4000, 3)).astype(np.float32)))
+    img = torch.from_numpy(
+        range_image(np.random.default_rng(1).normal(0, 20, (4000, 3)).astype(np.float32))
+    )
     with torch.no_grad():
         out = enc(img[None, None])
     assert out.shape == (1, 256)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from placecell.data.record import DataError
+from placecell.errors import DataError
 from placecell.runs import (
     RunLog,
     atomic_torch_save,

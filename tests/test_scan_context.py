@@ -33,7 +33,9 @@ def synthetic_place(seed: int, n_boxes: int = 14, n: int = 20000) -> np.ndarray:
     return np.vstack([ground, np.c_[xy, z]])
 
 
-def rotate(points: np.ndarray, angle: float, shift_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+def rotate(
+    points: np.ndarray, angle: float, shift_xy: tuple[float, float] = (0.0, 0.0)
+) -> np.ndarray:
     """Rotate the scene about z by ``angle`` (radians) after translating it; float32 out."""
     c, s = np.cos(angle), np.sin(angle)
     xy = points[:, :2] + np.asarray(shift_xy)
@@ -66,14 +68,23 @@ def place0() -> np.ndarray:
 
 
 def test_descriptor_shape_bins_and_empty_handling(sc: ScanContext) -> None:
-    pts = np.array([
-        [10.0, 0.0, 1.0, 7, 3],      # r 10 → ring 2, azimuth 0 → sector 0, height 1 + 2 = 3
-        [10.5, 0.01, -0.5, 0, 0],    # same bin, lower: the max stays 3
-        [0.0, 45.0, 0.0, 0, 0],      # r 45 → ring 11, azimuth 90° → sector 15, height 2
-        [30.0, -0.001, 5.0, 0, 0],   # r 30 → ring 7, azimuth just under 360° → sector 59, height 7
-        [100.0, 0.0, 3.0, 0, 0],     # beyond max_range: ignored
-        [0.0, -10.0, -5.0, 0, 0],    # 3 m below the floor offset: clipped to 0, like an empty bin
-    ], dtype=np.float32)
+    pts = np.array(
+        [
+            [10.0, 0.0, 1.0, 7, 3],  # r 10 → ring 2, azimuth 0 → sector 0, height 1 + 2 = 3
+            [10.5, 0.01, -0.5, 0, 0],  # same bin, lower: the max stays 3
+            [0.0, 45.0, 0.0, 0, 0],  # r 45 → ring 11, azimuth 90° → sector 15, height 2
+            [
+                30.0,
+                -0.001,
+                5.0,
+                0,
+                0,
+            ],  # r 30 → ring 7, azimuth just under 360° → sector 59, height 7
+            [100.0, 0.0, 3.0, 0, 0],  # beyond max_range: ignored
+            [0.0, -10.0, -5.0, 0, 0],  # 3 m below the floor offset: clipped to 0, like an empty bin
+        ],
+        dtype=np.float32,
+    )
     d = sc.describe(pts)
     assert d.shape == (20, 60) and d.dtype == np.float32
     assert d[2, 0] == pytest.approx(3.0)
@@ -82,7 +93,9 @@ def test_descriptor_shape_bins_and_empty_handling(sc: ScanContext) -> None:
     assert np.count_nonzero(d) == 3  # everything else (empty bins, clipped point) is 0
     assert (d >= 0).all()
 
-    lowest = ScanContext(lidar_height=None).describe(pts)  # heights above the lowest in-range point (−5)
+    lowest = ScanContext(lidar_height=None).describe(
+        pts
+    )  # heights above the lowest in-range point (−5)
     assert lowest[2, 0] == pytest.approx(6.0)
     assert lowest[11, 15] == pytest.approx(5.0)
     assert lowest[7, 59] == pytest.approx(10.0)
@@ -104,7 +117,9 @@ def test_bad_input_is_refused(sc: ScanContext) -> None:
 
 
 @pytest.mark.parametrize("k", [0, 1, 7, 30, 45, 59])
-def test_rotated_scan_matches_itself_with_the_right_shift(sc: ScanContext, place0: np.ndarray, k: int) -> None:
+def test_rotated_scan_matches_itself_with_the_right_shift(
+    sc: ScanContext, place0: np.ndarray, k: int
+) -> None:
     base = sc.describe(place0.astype(np.float32))
     turned = sc.describe(rotate(place0, np.deg2rad(6.0 * k)))
     dist, shift = sc.distance(turned, base)
@@ -114,11 +129,15 @@ def test_rotated_scan_matches_itself_with_the_right_shift(sc: ScanContext, place
     np.testing.assert_allclose(sc.ring_key(turned), sc.ring_key(base), atol=1e-3)
 
 
-def test_other_place_is_farther_than_a_rotated_and_moved_rescan(sc: ScanContext, place0: np.ndarray) -> None:
+def test_other_place_is_farther_than_a_rotated_and_moved_rescan(
+    sc: ScanContext, place0: np.ndarray
+) -> None:
     base = sc.describe(place0.astype(np.float32))
     rescan = sc.describe(rotate(place0, np.deg2rad(100.0), shift_xy=(0.7, -0.4)))
     d_same, shift = sc.distance(rescan, base)
-    d_other = min(sc.distance(sc.describe(synthetic_place(s).astype(np.float32)), base)[0] for s in (1, 2, 3))
+    d_other = min(
+        sc.distance(sc.describe(synthetic_place(s).astype(np.float32)), base)[0] for s in (1, 2, 3)
+    )
     assert d_same < d_other - 0.05
     assert abs(shift * 6.0 - 100.0) <= 6.0  # yaw recovered to a sector
 
@@ -131,7 +150,9 @@ def test_ring_key_is_invariant_to_column_shifts() -> None:
         k = sc.ring_key(d)
         assert k.shape == (20,)
         np.testing.assert_allclose(sc.ring_key(np.roll(d, 17, axis=1)), k, rtol=1e-6)
-    np.testing.assert_allclose(ScanContext(key="occupancy").ring_key(d), (d > 0).mean(axis=1), rtol=1e-6)
+    np.testing.assert_allclose(
+        ScanContext(key="occupancy").ring_key(d), (d > 0).mean(axis=1), rtol=1e-6
+    )
 
 
 def test_vectorised_distance_equals_the_loop_definition() -> None:
@@ -153,7 +174,9 @@ def test_database_search_ranks_rescans_first(sc: ScanContext) -> None:
     assert len(db) == 12
     truth = [2, 5, 9]
     yaws = [30.0, 186.0, 300.0]
-    queries = np.stack([sc.describe(rotate(places[i], np.deg2rad(y), (0.3, 0.2))) for i, y in zip(truth, yaws)])
+    queries = np.stack(
+        [sc.describe(rotate(places[i], np.deg2rad(y), (0.3, 0.2))) for i, y in zip(truth, yaws)]
+    )
     res = db.search_many(queries, k=5)
     assert res.rows.shape == res.distances.shape == res.shifts.shape == (3, 5)
     np.testing.assert_array_equal(res.rows[:, 0], truth)

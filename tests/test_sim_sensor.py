@@ -6,13 +6,34 @@ import numpy as np
 import pytest
 
 from placecell.sim.meshes import (
-    ASPHALT, BRICK, CAR_PAINT, CONCRETE, FOLIAGE, GLASS, GRASS, METAL, SIGN, Mesh, box, cylinder,
-    ellipsoid, heightfield, polygon_area, prism, triangulate_polygon,
+    ASPHALT,
+    BRICK,
+    CAR_PAINT,
+    CONCRETE,
+    FOLIAGE,
+    GLASS,
+    GRASS,
+    METAL,
+    SIGN,
+    Mesh,
+    box,
+    cylinder,
+    ellipsoid,
+    heightfield,
+    polygon_area,
+    prism,
+    triangulate_polygon,
 )
 from placecell.sim.raycast import NO_MATERIAL, Raycaster
 from placecell.sim.sensor import (
-    HDL32E, LIDAR_TOP_ROTATION, LIDAR_TOP_TRANSLATION, pose_matrix, quat_to_matrix, quat_to_yaw,
-    sensor_to_map, yaw_to_quat,
+    HDL32E,
+    LIDAR_TOP_ROTATION,
+    LIDAR_TOP_TRANSLATION,
+    pose_matrix,
+    quat_to_matrix,
+    quat_to_yaw,
+    sensor_to_map,
+    yaw_to_quat,
 )
 
 H = 1.84023  # sensor height above flat ground with the LIDAR_TOP calibration
@@ -54,8 +75,16 @@ L_SHAPE = [(0, 0), (10, 0), (10, 4), (4, 4), (4, 8), (0, 8)]
 U_SHAPE = [(0, 0), (12, 0), (12, 9), (8, 9), (8, 3), (4, 3), (4, 9), (0, 9)]
 
 
-@pytest.mark.parametrize("poly", [L_SHAPE, L_SHAPE[::-1], U_SHAPE, U_SHAPE[::-1],
-                                  [(0, 0), (5, 0), (10, 0), (10, 5), (5, 5), (0, 5)]])
+@pytest.mark.parametrize(
+    "poly",
+    [
+        L_SHAPE,
+        L_SHAPE[::-1],
+        U_SHAPE,
+        U_SHAPE[::-1],
+        [(0, 0), (5, 0), (10, 0), (10, 5), (5, 5), (0, 5)],
+    ],
+)
 def test_roof_triangulation_covers_polygon(poly):
     p = np.asarray(poly, dtype=np.float64)
     ccw = p if polygon_area(p) > 0 else p[::-1]
@@ -83,11 +112,16 @@ def volume(mesh: Mesh) -> float:
     return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6)
 
 
-@pytest.mark.parametrize("mesh", [
-    box((3, 4), 1.0, (4, 2, 3), 0.7, BRICK), prism(U_SHAPE, 0, 6, BRICK),
-    cylinder((1, 1), 0, 0.2, 5, METAL),
-    ellipsoid((0, 0, 6), (2, 2.5, 3), FOLIAGE),
-], ids=["box", "prism", "cylinder", "ellipsoid"])
+@pytest.mark.parametrize(
+    "mesh",
+    [
+        box((3, 4), 1.0, (4, 2, 3), 0.7, BRICK),
+        prism(U_SHAPE, 0, 6, BRICK),
+        cylinder((1, 1), 0, 0.2, 5, METAL),
+        ellipsoid((0, 0, 6), (2, 2.5, 3), FOLIAGE),
+    ],
+    ids=["box", "prism", "cylinder", "ellipsoid"],
+)
 def test_primitives_are_closed_and_outward(mesh):
     edges = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]])
     directed = set(map(tuple, edges.tolist()))
@@ -112,13 +146,14 @@ def test_merge_and_translate():
     m = Mesh.merge([a, Mesh.empty(), b]).translated(10, 0, 1)
     assert m.n_faces == a.n_faces + b.n_faces
     assert len(m.vertices) == len(a.vertices) + len(b.vertices)
-    assert np.allclose(m.vertices[m.faces[a.n_faces:]] - [10, 0, 1], b.vertices[b.faces])
+    assert np.allclose(m.vertices[m.faces[a.n_faces :]] - [10, 0, 1], b.vertices[b.faces])
     assert Mesh.merge([]).n_faces == 0
     with pytest.raises(ValueError, match="material"):
         Mesh(a.vertices, a.faces, a.material[:-1])
 
 
 # --- ray casting -------------------------------------------------------------------------------
+
 
 def test_cast_ground_and_wall_analytic():
     wall = box((15.0, 0.0), 0.0, (2.0, 40.0, 10.0), 0.0, CONCRETE)  # near face at x = 14
@@ -127,8 +162,13 @@ def test_cast_ground_and_wall_analytic():
     az = np.deg2rad(np.array([180.0, 90.0, 10.0, -20.0, 0.0]))
     d = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     hits = rc.cast(np.array([0.0, 0.0, 2.0]), d, 70.0)
-    expected = [2.0 / np.sin(np.deg2rad(20)), 2.0 / np.sin(np.deg2rad(5)),
-                14.0 / np.cos(az[2]), 14.0 / (np.cos(el[3]) * np.cos(az[3])), np.inf]
+    expected = [
+        2.0 / np.sin(np.deg2rad(20)),
+        2.0 / np.sin(np.deg2rad(5)),
+        14.0 / np.cos(az[2]),
+        14.0 / (np.cos(el[3]) * np.cos(az[3])),
+        np.inf,
+    ]
     assert np.allclose(hits.range[:4], expected[:4], atol=1e-4)
     assert hits.range[4] == np.inf and hits.material[4] == NO_MATERIAL  # sky
     assert list(hits.material[:4]) == [ASPHALT, ASPHALT, CONCRETE, CONCRETE]
@@ -219,6 +259,7 @@ def test_dynamic_culling_misses_no_hit():
 
 # --- the sensor --------------------------------------------------------------------------------
 
+
 def test_beam_pattern():
     s = HDL32E()
     el = s.elevations_deg
@@ -272,9 +313,14 @@ def test_street_sweep_size_dtype_and_intensity():
 
 
 def test_intensity_follows_material():
-    scene = Mesh.merge([ground(), box((8.0, 0.0), 0.0, (0.2, 3.0, 4.0), 0.0, SIGN),
-                        box((9.0, 8.0), 0.0, (6.0, 0.2, 4.0), 0.0, BRICK),  # seen obliquely
-                        box((9.0, -8.0), 0.0, (6.0, 0.2, 4.0), 0.0, GLASS)])
+    scene = Mesh.merge(
+        [
+            ground(),
+            box((8.0, 0.0), 0.0, (0.2, 3.0, 4.0), 0.0, SIGN),
+            box((9.0, 8.0), 0.0, (6.0, 0.2, 4.0), 0.0, BRICK),  # seen obliquely
+            box((9.0, -8.0), 0.0, (6.0, 0.2, 4.0), 0.0, GLASS),
+        ]
+    )
     s = HDL32E()
     pts = s.sweep(Raycaster(scene), level_pose(), np.random.default_rng(3))
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
@@ -298,11 +344,20 @@ def test_ego_body_removed():
         rot = quat_to_matrix(LIDAR_TOP_ROTATION)
         e = pts[:, :3].astype(np.float64) @ rot.T + LIDAR_TOP_TRANSLATION
         x0, x1, y0, y1, z0, z1 = s.ego_box
-        return int(((e[:, 0] >= x0) & (e[:, 0] <= x1) & (e[:, 1] >= y0) & (e[:, 1] <= y1)
-                    & (e[:, 2] >= z0) & (e[:, 2] <= z1)).sum())
+        return int(
+            (
+                (e[:, 0] >= x0)
+                & (e[:, 0] <= x1)
+                & (e[:, 1] >= y0)
+                & (e[:, 1] <= y1)
+                & (e[:, 2] >= z0)
+                & (e[:, 2] <= z1)
+            ).sum()
+        )
 
     kept = HDL32E(min_range=0.1, ego_box=(0, 0, 0, 0, 0, 0)).sweep(
-        rc, sensor_to_map(ego), np.random.default_rng(4), dynamic=body)
+        rc, sensor_to_map(ego), np.random.default_rng(4), dynamic=body
+    )
     assert inside(kept) > 1000  # the body is really hit ...
     pts = s.sweep(rc, sensor_to_map(ego), np.random.default_rng(4), dynamic=body, ego_to_map=ego)
     assert inside(pts) == 0 and len(pts) > 10_000  # ... and removed
@@ -326,8 +381,10 @@ def test_calibration_and_quaternions():
     assert np.dot(r @ [1, 0, 0], [0, -1, 0]) > 0.999  # sensor x looks right
     assert np.allclose(r @ r.T, np.eye(3))
     yaw = 2.5
-    assert np.allclose(quat_to_matrix(yaw_to_quat(yaw))[:2, :2],
-                       [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    assert np.allclose(
+        quat_to_matrix(yaw_to_quat(yaw))[:2, :2],
+        [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]],
+    )
     assert quat_to_yaw(yaw_to_quat(yaw)) == pytest.approx(yaw)
     ego = pose_matrix((100.0, 200.0, 0.0), yaw_to_quat(np.pi / 2))
     s2m = sensor_to_map(ego)

@@ -44,7 +44,9 @@ def test_profiles_are_nuscenes_like():
     assert kf["singapore-hollandvillage"] / total == pytest.approx(0.10, abs=0.04)
     for prof in PROFILES.values():
         assert prof.maps["singapore-hollandvillage"].test_logs == 0
-        assert all(m.test_logs > 0 for loc, m in prof.maps.items() if loc != "singapore-hollandvillage")
+        assert all(
+            m.test_logs > 0 for loc, m in prof.maps.items() if loc != "singapore-hollandvillage"
+        )
     assert 100 <= get_profile("tiny").expected_keyframes() <= 250
     with pytest.raises(ValueError, match="unknown simulator profile"):
         get_profile("huge")
@@ -52,11 +54,19 @@ def test_profiles_are_nuscenes_like():
 
 def test_layouts_are_distinct(worlds):
     """Boston: straight grid on flat ground; One North: curving roads over hills."""
+
     def bend(w):  # path length over chord length, averaged over roads
-        return np.mean([arclength(r.line)[-1] / np.linalg.norm(r.line[-1] - r.line[0]) for r in w.network.roads])
+        return np.mean(
+            [
+                arclength(r.line)[-1] / np.linalg.norm(r.line[-1] - r.line[0])
+                for r in w.network.roads
+            ]
+        )
 
     def relief(w):
-        g = np.stack(np.meshgrid(np.linspace(0, w.extent[0], 40), np.linspace(0, w.extent[1], 40)), -1)
+        g = np.stack(
+            np.meshgrid(np.linspace(0, w.extent[0], 40), np.linspace(0, w.extent[1], 40)), -1
+        )
         return np.ptp(w.terrain.height(g.reshape(-1, 2)))
 
     bos, one = worlds["boston-seaport"], worlds["singapore-onenorth"]
@@ -78,9 +88,11 @@ def test_static_scene_changes_between_dates(worlds):
     cars1 = last.vertices[last.faces[last.material == CAR_PAINT][:, 0]]
     assert len(cars0) and len(cars1)
     assert len(cars0) != len(cars1) or not np.allclose(cars0, cars1)
+
     def crown_extent(m):
         v = m.vertices[np.unique(m.faces[m.material == FOLIAGE])]
         return np.ptp(v[:, 2])
+
     assert crown_extent(last) >= crown_extent(first)
     t = w.street.trees
     assert np.all(t["crown"] * (1 + t["growth"]) > t["crown"])
@@ -166,7 +178,9 @@ def test_quaternions_exact_at_every_heading():
     yaw = np.array([0.0, 1.0, np.pi - 1e-9, np.pi, -np.pi + 1e-7, -2.0])
     pitch, roll = 0.05, -0.02
     rz = np.stack([[[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]] for a in yaw])
-    ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
+    ry = np.array(
+        [[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]]
+    )
     rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
     m = rz @ ry @ rx
     q = matrix_to_quat(m)
@@ -178,9 +192,15 @@ def test_same_seed_same_plan_other_seed_other_world():
     a = plan_drives(World("singapore-queenstown", TINY.maps["singapore-queenstown"], 3))
     b = plan_drives(World("singapore-queenstown", TINY.maps["singapore-queenstown"], 3))
     c = World("singapore-queenstown", TINY.maps["singapore-queenstown"], 4)
-    assert all(np.array_equal(x.xyz, y.xyz) and x.description == y.description
-               for la, lb in zip(a, b) for x, y in zip(la.scenes, lb.scenes))
-    assert not np.array_equal(c.network.nodes, World("singapore-queenstown", TINY.maps["singapore-queenstown"], 3).network.nodes)
+    assert all(
+        np.array_equal(x.xyz, y.xyz) and x.description == y.description
+        for la, lb in zip(a, b)
+        for x, y in zip(la.scenes, lb.scenes)
+    )
+    assert not np.array_equal(
+        c.network.nodes,
+        World("singapore-queenstown", TINY.maps["singapore-queenstown"], 3).network.nodes,
+    )
 
 
 def test_traffic_moves_and_keeps_clear(worlds, plans):

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from placecell.data.record import DataError
+from placecell.errors import DataError
 from placecell.sim.nuscenes_writer import TABLES
 from placecell.sim.profiles import PROFILES, MapProfile, Profile
 from placecell.sim.simulate import MARKER, read_marker, simulate
@@ -23,15 +23,53 @@ FIELDS = {  # what the devkit and the nuScenes schema need in every record
     "calibrated_sensor": {"token", "sensor_token", "translation", "rotation", "camera_intrinsic"},
     "category": {"token", "name", "description"},
     "ego_pose": {"token", "timestamp", "rotation", "translation"},
-    "instance": {"token", "category_token", "nbr_annotations", "first_annotation_token", "last_annotation_token"},
+    "instance": {
+        "token",
+        "category_token",
+        "nbr_annotations",
+        "first_annotation_token",
+        "last_annotation_token",
+    },
     "log": {"token", "logfile", "vehicle", "date_captured", "location"},
     "map": {"token", "log_tokens", "category", "filename"},
     "sample": {"token", "timestamp", "prev", "next", "scene_token"},
-    "sample_annotation": {"token", "sample_token", "instance_token", "visibility_token", "attribute_tokens",
-                          "translation", "size", "rotation", "prev", "next", "num_lidar_pts", "num_radar_pts"},
-    "sample_data": {"token", "sample_token", "ego_pose_token", "calibrated_sensor_token", "timestamp",
-                    "fileformat", "is_key_frame", "height", "width", "filename", "prev", "next"},
-    "scene": {"token", "log_token", "nbr_samples", "first_sample_token", "last_sample_token", "name", "description"},
+    "sample_annotation": {
+        "token",
+        "sample_token",
+        "instance_token",
+        "visibility_token",
+        "attribute_tokens",
+        "translation",
+        "size",
+        "rotation",
+        "prev",
+        "next",
+        "num_lidar_pts",
+        "num_radar_pts",
+    },
+    "sample_data": {
+        "token",
+        "sample_token",
+        "ego_pose_token",
+        "calibrated_sensor_token",
+        "timestamp",
+        "fileformat",
+        "is_key_frame",
+        "height",
+        "width",
+        "filename",
+        "prev",
+        "next",
+    },
+    "scene": {
+        "token",
+        "log_token",
+        "nbr_samples",
+        "first_sample_token",
+        "last_sample_token",
+        "name",
+        "description",
+    },
     "sensor": {"token", "channel", "modality"},
     "visibility": {"token", "level", "description"},
 }
@@ -42,16 +80,29 @@ def _load(root: Path, version: str) -> dict[str, list[dict]]:
 
 
 def _hashes(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture()
 def micro(monkeypatch) -> str:
     """A few-second profile (3 keyframes per scene, coarse azimuth) for the slow paths."""
-    maps = {loc: MapProfile(extent=m.extent, logs=m.logs, test_logs=m.test_logs, scenes_per_log=(1, 1),
-                            keyframes_per_scene=(3,)) for loc, m in PROFILES["tiny"].maps.items()}
-    monkeypatch.setitem(PROFILES, "micro", Profile(name="micro", description="test", n_azimuth=90, maps=maps))
+    maps = {
+        loc: MapProfile(
+            extent=m.extent,
+            logs=m.logs,
+            test_logs=m.test_logs,
+            scenes_per_log=(1, 1),
+            keyframes_per_scene=(3,),
+        )
+        for loc, m in PROFILES["tiny"].maps.items()
+    }
+    monkeypatch.setitem(
+        PROFILES, "micro", Profile(name="micro", description="test", n_azimuth=90, maps=maps)
+    )
     return "micro"
 
 
@@ -65,7 +116,9 @@ def test_all_tables_in_both_versions(tiny_world):
         assert all(re.fullmatch("[0-9a-f]{32}", t) for t in tokens)
         for name, rows in tables.items():
             assert len({r["token"] for r in rows}) == len(rows), name
-        assert {p["token"] for p in tables["ego_pose"]} == {sd["token"] for sd in tables["sample_data"]}
+        assert {p["token"] for p in tables["ego_pose"]} == {
+            sd["token"] for sd in tables["sample_data"]
+        }
         assert [v["token"] for v in tables["visibility"]] == ["1", "2", "3", "4"]
         sensors = {r["channel"]: r["modality"] for r in tables["sensor"]}
         assert len(sensors) == 12 and sensors["LIDAR_TOP"] == "lidar"
@@ -88,14 +141,20 @@ def test_links_and_files(tiny_world):
             while tok:
                 chain.append(samples[tok])
                 tok = samples[tok]["next"]
-            assert len(chain) == scene["nbr_samples"] and chain[-1]["token"] == scene["last_sample_token"]
+            assert (
+                len(chain) == scene["nbr_samples"]
+                and chain[-1]["token"] == scene["last_sample_token"]
+            )
             assert all(a["timestamp"] < b["timestamp"] for a, b in zip(chain, chain[1:]))
             assert all(b["prev"] == a["token"] for a, b in zip(chain, chain[1:]))
         poses = {p["token"]: p for p in t["ego_pose"]}
         for sd in t["sample_data"]:
             assert sd["is_key_frame"] and sd["filename"].startswith("samples/LIDAR_TOP/")
             assert "__LIDAR_TOP__" in sd["filename"] and sd["filename"].endswith(".pcd.bin")
-            assert sd["ego_pose_token"] == sd["token"] and poses[sd["token"]]["timestamp"] == sd["timestamp"]
+            assert (
+                sd["ego_pose_token"] == sd["token"]
+                and poses[sd["token"]]["timestamp"] == sd["timestamp"]
+            )
             assert samples[sd["sample_token"]]["timestamp"] == sd["timestamp"]
         sd = t["sample_data"][0]
         pts = np.fromfile(tiny_world / sd["filename"], dtype=np.float32)
@@ -128,7 +187,8 @@ def test_marker_and_readme(tiny_world):
     assert "SIMULATED" in (tiny_world / "README.md").read_text()
     kf = marker["keyframes"]
     assert sum(c["trainval"] + c["test"] for c in kf.values()) == sum(
-        len(_load(tiny_world, v)["sample"]) for v in VERSIONS)
+        len(_load(tiny_world, v)["sample"]) for v in VERSIONS
+    )
 
 
 def test_same_seed_same_bytes(tiny_world, tmp_path):
@@ -178,8 +238,11 @@ def test_sweeps(micro, tmp_path):
 
 
 def _devkit_python() -> str | None:
-    for cand in (os.environ.get("PLACECELL_DEVKIT_PYTHON"), "/tmp/devkit/bin/python",
-                 str(Path(__file__).resolve().parents[1] / ".venv-devkit" / "bin" / "python")):
+    for cand in (
+        os.environ.get("PLACECELL_DEVKIT_PYTHON"),
+        "/tmp/devkit/bin/python",
+        str(Path(__file__).resolve().parents[1] / ".venv-devkit" / "bin" / "python"),
+    ):
         if cand and Path(cand).is_file():
             return cand
     return None
@@ -199,7 +262,9 @@ def test_official_devkit_loads_it(tiny_world):
         "    pc = LidarPointCloud.from_file(n.get_sample_data_path(s['data']['LIDAR_TOP']))\n"
         "    print(v, len(n.sample), *pc.points.shape)\n"
     )
-    out = subprocess.run([python, "-c", code, str(tiny_world)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [python, "-c", code, str(tiny_world)], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     for line in out.stdout.strip().splitlines():
         version, n_samples, rows, n_points = line.split()

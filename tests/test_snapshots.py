@@ -1,5 +1,5 @@
-"""``train.snapshot_every`` (step checkpoints + snapshots.jsonl) and ``train.max_minutes`` (a budget of
-training-loop time that survives a resume)."""
+"""``train.snapshot_every`` (step checkpoints + snapshots.jsonl) and
+``train.max_minutes`` (a budget of training-loop time that survives a resume)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_train import STEPS_PER_EPOCH, make_loop_world, tiny_config
 
-from placecell.train import train
-from placecell.training.checkpoint import load_checkpoint, load_trained
+from helpers import STEPS_PER_EPOCH, make_loop_world, tiny_config
+from placecell.models.trained import load_checkpoint, load_trained
+from placecell.training.loop import train
 from placecell.training.snapshots import read_snapshots, record_snapshot, snapshot_path
 
 
@@ -29,44 +29,84 @@ def test_snapshots_every_n_steps_and_at_the_end(world: Path, tmp_path: Path) -> 
     run = train(tiny_config(world, tmp_path, "train.snapshot_every=5", "train.val_every=0"))
     snaps = read_snapshots(run)
     total = 2 * STEPS_PER_EPOCH
-    assert [s["step"] for s in snaps] == [5, 10, 15, total]  # every 5 steps, then the end of training
+    assert [s["step"] for s in snaps] == [
+        5,
+        10,
+        15,
+        total,
+    ]  # every 5 steps, then the end of training
     assert [s["epoch"] for s in snaps] == [1, 2, 2, 2]
     assert [s["samples"] for s in snaps] == [8 * s["step"] for s in snaps]  # batch 8, one process
     seconds = [s["train_seconds"] for s in snaps]
     assert all(0 < a < b for a, b in itertools.pairwise(seconds))
     assert seconds[-1] <= metrics(run)["train_seconds"] + 1e-3
     for s in snaps:
-        assert set(s) == {"step", "epoch", "samples", "train_seconds", "path"} and s["path"] == snapshot_path(s["step"])
+        assert set(s) == {"step", "epoch", "samples", "train_seconds", "path"} and s[
+            "path"
+        ] == snapshot_path(s["step"])
         ckpt = load_checkpoint(run / s["path"])[1]
-        assert ckpt["step"] == s["step"] and ckpt["train_seconds"] == pytest.approx(s["train_seconds"], abs=1e-3)
+        assert ckpt["step"] == s["step"] and ckpt["train_seconds"] == pytest.approx(
+            s["train_seconds"], abs=1e-3
+        )
     trained = load_trained(run / snaps[0]["path"])
     assert trained.model.embed(torch.randn(2, 48, 5)).shape == (2, 16)
-    last, final = load_checkpoint(run)[1]["model"], load_checkpoint(run / snaps[-1]["path"])[1]["model"]
+    last, final = (
+        load_checkpoint(run)[1]["model"],
+        load_checkpoint(run / snaps[-1]["path"])[1]["model"],
+    )
     assert all(torch.equal(last[k], final[k]) for k in last)  # the end snapshot is the final model
     assert not list(run.glob(".*.tmp")) and not list((run / "checkpoints").glob(".*.tmp"))
 
 
 def test_a_resumed_run_rewrites_the_lines_of_the_steps_it_redoes(tmp_path: Path) -> None:
     for step in (5, 10, 15):
-        record_snapshot(tmp_path, {"step": step, "epoch": 1, "samples": step, "train_seconds": step / 10,
-                                   "path": snapshot_path(step)})
-    record_snapshot(tmp_path, {"step": 10, "epoch": 1, "samples": 10, "train_seconds": 9.0, "path": snapshot_path(10)})
-    assert [(s["step"], s["train_seconds"]) for s in read_snapshots(tmp_path)] == [(5, 0.5), (10, 9.0)]
+        record_snapshot(
+            tmp_path,
+            {
+                "step": step,
+                "epoch": 1,
+                "samples": step,
+                "train_seconds": step / 10,
+                "path": snapshot_path(step),
+            },
+        )
+    record_snapshot(
+        tmp_path,
+        {"step": 10, "epoch": 1, "samples": 10, "train_seconds": 9.0, "path": snapshot_path(10)},
+    )
+    assert [(s["step"], s["train_seconds"]) for s in read_snapshots(tmp_path)] == [
+        (5, 0.5),
+        (10, 9.0),
+    ]
 
 
-def test_max_minutes_stops_and_a_resume_with_the_same_budget_does_no_more_steps(world: Path, tmp_path: Path) -> None:
-    budget = ["train.max_minutes=1e-6", "train.val_every=0", "train.snapshot_every=4"]  # 60 µs: one step
+def test_max_minutes_stops_and_a_resume_with_the_same_budget_does_no_more_steps(
+    world: Path, tmp_path: Path
+) -> None:
+    budget = [
+        "train.max_minutes=1e-6",
+        "train.val_every=0",
+        "train.snapshot_every=4",
+    ]  # 60 µs: one step
     run = train(tiny_config(world, tmp_path, *budget))
     m = metrics(run)
     assert m["status"] == "stopped at train.max_minutes=1e-06" and m["steps"] == 1
     ckpt = load_checkpoint(run)[1]
-    assert ckpt["step"] == 1 and ckpt["train_seconds"] > 60e-6 and ckpt["train_seconds"] == m["train_seconds"]
+    assert (
+        ckpt["step"] == 1
+        and ckpt["train_seconds"] > 60e-6
+        and ckpt["train_seconds"] == m["train_seconds"]
+    )
     assert [s["step"] for s in read_snapshots(run)] == [1]  # the stop is the end of this training
     again = train(tiny_config(world, tmp_path, *budget), resume=run)
     m2 = metrics(again)
     assert again == run and m2["steps"] == 1 and m2["status"] == m["status"]
-    assert load_checkpoint(run)[1]["train_seconds"] == ckpt["train_seconds"]  # the spent budget was carried over
-    longer = train(tiny_config(world, tmp_path, "train.val_every=0", "train.max_minutes=10"), resume=run)
+    assert (
+        load_checkpoint(run)[1]["train_seconds"] == ckpt["train_seconds"]
+    )  # the spent budget was carried over
+    longer = train(
+        tiny_config(world, tmp_path, "train.val_every=0", "train.max_minutes=10"), resume=run
+    )
     m3 = metrics(longer)
     assert m3["status"] == "finished" and m3["steps"] == 2 * STEPS_PER_EPOCH
     assert m3["train_seconds"] > ckpt["train_seconds"]

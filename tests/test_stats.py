@@ -1,4 +1,4 @@
-"""Table 1 statistics (placecell.stats) and the ``placecell stats`` command."""
+"""Table 1 statistics (placecell.places.table1) and the ``placecell stats`` command."""
 
 from __future__ import annotations
 
@@ -9,18 +9,27 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from placecell.data.dataset import Dataset
-from placecell.data.record import ProblemLog, ScanError, ScanRecord
-from placecell.protocols import make_split
-from placecell.stats import TABLE1_ROWS, check_scans, compute_stats, table1_rows
+from placecell.data.base import Dataset, ProblemLog, ScanRecord
+from placecell.errors import ScanError
+from placecell.places.protocols import make_split
+from placecell.places.table1 import TABLE1_ROWS, check_scans, compute_stats, table1_rows
 
 MAP_KEYS = {
-    "n_train", "n_val", "n_val_matched", "n_test", "n_test_matched", "classes_db", "classes_val", "classes_test",
+    "n_train",
+    "n_val",
+    "n_val_matched",
+    "n_test",
+    "n_test_matched",
+    "classes_db",
+    "classes_val",
+    "classes_test",
 }
 
 
 def rec(token, map_name, x, y, t, split="trainval") -> ScanRecord:
-    return ScanRecord(token, map_name, token[:2], t, x, y, 0.0, Path(f"/nowhere/{token}.pcd.bin"), split=split)
+    return ScanRecord(
+        token, map_name, token[:2], t, x, y, 0.0, Path(f"/nowhere/{token}.pcd.bin"), split=split
+    )
 
 
 def synthetic() -> list[ScanRecord]:
@@ -29,9 +38,20 @@ def synthetic() -> list[ScanRecord]:
     out = []
     for name, n, n_test in (("a", 40, 12), ("b", 21, 0)):
         for i in range(n):
-            out.append(rec(f"{name}v{i}", name, float(rng.uniform(0, 8)), float(rng.uniform(0, 3)), i))
+            out.append(
+                rec(f"{name}v{i}", name, float(rng.uniform(0, 8)), float(rng.uniform(0, 3)), i)
+            )
         for i in range(n_test):
-            out.append(rec(f"{name}t{i}", name, float(rng.uniform(0, 12)), float(rng.uniform(0, 3)), 1000 + i, "test"))
+            out.append(
+                rec(
+                    f"{name}t{i}",
+                    name,
+                    float(rng.uniform(0, 12)),
+                    float(rng.uniform(0, 3)),
+                    1000 + i,
+                    "test",
+                )
+            )
     return out
 
 
@@ -42,7 +62,9 @@ def cells(records) -> set:
 def test_compute_stats_schema_and_numbers():
     records = synthetic()
     problems = ProblemLog()
-    problems.add(records[3], ScanError(records[3].path, "truncated: 7 bytes is not a multiple of 20"))
+    problems.add(
+        records[3], ScanError(records[3].path, "truncated: 7 bytes is not a multiple of 20")
+    )
     ds = Dataset("toy", Path("/nowhere"), records, problems)
     split = make_split(records)
     s = compute_stats(ds, split)
@@ -52,10 +74,10 @@ def test_compute_stats_schema_and_numbers():
     assert set(s["maps"]) == {"a", "b"}
     for name, n, n_test in (("a", 40, 12), ("b", 21, 0)):
         m = s["maps"][name]
-        assert MAP_KEYS <= set(m)
+        assert set(m) >= MAP_KEYS
         mine = [r for r in records if r.map_name == name]
         trainval = sorted((r for r in mine if r.split == "trainval"), key=lambda r: r.timestamp)
-        train, val = trainval[: n * 9 // 10], trainval[n * 9 // 10:]
+        train, val = trainval[: n * 9 // 10], trainval[n * 9 // 10 :]
         test = [r for r in mine if r.split == "test"]
         assert (m["n_train"], m["n_val"], m["n_test"]) == (n * 9 // 10, n - n * 9 // 10, n_test)
         assert m["n_val_matched"] == sum(cells([r]) <= cells(train) for r in val)
@@ -66,7 +88,9 @@ def test_compute_stats_schema_and_numbers():
     assert s["maps"]["b"]["test_unmatched_fraction"] is None
     assert s["maps"]["a"]["n_test_matched"] < 12  # test scans reach x up to 12, training only 8
     assert s["total"]["classes_db"] == s["classes_total"]
-    assert s["total"]["classes_per_train_scan"] == pytest.approx(s["classes_total"] / s["total"]["n_train"])
+    assert s["total"]["classes_per_train_scan"] == pytest.approx(
+        s["classes_total"] / s["total"]["n_train"]
+    )
     assert s["problems"]["total"] == 1 and s["problems"]["by_kind"] == {"truncated": 1}
     assert s["problems"]["listed"][0]["path"] == str(records[3].path)
 
@@ -84,7 +108,8 @@ def test_table1_rows_blank_test_rows_for_maps_without_test():
 
 
 def write_folder_dataset(root: Path) -> dict[str, Path]:
-    """A real folder dataset (scans + poses.csv) on two maps, with one NaN scan and one truncated file."""
+    """A real folder dataset (scans + poses.csv) on two
+    maps, with one NaN scan and one truncated file."""
     rng = np.random.default_rng(1)
     root.mkdir()
     rows, bad = ["file,timestamp_s,x,y,map"], {}
@@ -122,22 +147,29 @@ def test_cli_stats_json_and_table(tmp_path):
 
     bad = write_folder_dataset(tmp_path / "scans")
     runner = CliRunner()
-    res = runner.invoke(app, ["stats", "--dataroot", str(tmp_path / "scans"), "--json", "--check-scans"])
+    res = runner.invoke(
+        app, ["stats", "--dataroot", str(tmp_path / "scans"), "--json", "--check-scans"]
+    )
     assert res.exit_code == 0, res.output
     s = json.loads(res.stdout)  # exactly one JSON object on stdout
     assert {"protocol", "cell_size", "classes_total", "maps", "problems"} <= set(s)
     assert set(s["maps"]) == {"north", "south"}
-    assert all(MAP_KEYS <= set(m) for m in s["maps"].values())
+    assert all(set(m) >= MAP_KEYS for m in s["maps"].values())
     assert s["maps"]["north"]["n_train"] == 18 and s["maps"]["north"]["n_val"] == 2
     assert s["problems"]["by_kind"] == {"non-finite values": 1, "truncated": 1}
     assert {p["path"] for p in s["problems"]["listed"]} == {str(p) for p in bad.values()}
 
-    res = runner.invoke(app, ["stats", "--dataroot", str(tmp_path / "scans"), "--protocol", "lcpr", "--cell-size", "2"])
+    res = runner.invoke(
+        app,
+        ["stats", "--dataroot", str(tmp_path / "scans"), "--protocol", "lcpr", "--cell-size", "2"],
+    )
     assert res.exit_code == 0, res.output
     for label in ("N′ Val", "C_q Test", "north", "south", "total", "unmatched", "truncated"):
         assert label in res.stdout
 
-    res = runner.invoke(app, ["stats", "--dataroot", str(tmp_path / "scans"), "--protocol", "holdout"])
+    res = runner.invoke(
+        app, ["stats", "--dataroot", str(tmp_path / "scans"), "--protocol", "holdout"]
+    )
     assert res.exit_code != 0 and "holdout_map" in res.output
 
 
@@ -149,9 +181,9 @@ def test_cli_stats_help_has_example():
 
 
 def test_cli_stats_on_nuscenes_dataroot(tmp_path):
-    """The paper protocol on a real nuScenes layout: version folders give the trainval / test split."""
+    """The paper protocol on a real nuScenes layout:
+    version folders give the trainval / test split."""
     from nuscenes_fixture import LOCATIONS, write_nuscenes_fixture
-
     from placecell.cli import app
     from placecell.data import open_dataset
 
@@ -162,8 +194,10 @@ def test_cli_stats_on_nuscenes_dataroot(tmp_path):
     assert sorted(s["maps"]) == sorted(LOCATIONS)
     records = open_dataset(root).records
     for loc, m in s["maps"].items():
-        trainval = sorted((r for r in records if r.map_name == loc and r.split == "trainval"),
-                          key=lambda r: (r.timestamp, r.token))
+        trainval = sorted(
+            (r for r in records if r.map_name == loc and r.split == "trainval"),
+            key=lambda r: (r.timestamp, r.token),
+        )
         train, val = trainval[:18], trainval[18:]
         test = [r for r in records if r.map_name == loc and r.split == "test"]
         assert (m["n_train"], m["n_val"], m["n_test"]) == (18, 2, 20)

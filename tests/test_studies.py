@@ -9,17 +9,20 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_train import TINY, assert_same_weights, make_loop_world
 from typer.testing import CliRunner
 
+from helpers import assert_same_weights, make_loop_world, tiny_overrides
 from placecell.cli import app
-from placecell.config import ConfigError, load_config
+from placecell.config import load_config
+from placecell.errors import ConfigError
 from placecell.studies import provenance
 from placecell.studies.runner import run_folders
 from placecell.studies.sweep import parse_ints, parse_switches, plan, run_sweep, table
 
-BASE = [o for o in TINY if not o.startswith(("model.embedding_dim", "augment.decimation", "train.epochs"))]
-OVERRIDES = [*BASE, "train.epochs=1", "train.val_every=0"]
+# the sweep sets the embedding size and the decimation itself
+OVERRIDES = tiny_overrides(
+    "train.epochs=1", "train.val_every=0", without=("model.embedding_dim", "augment.decimation")
+)
 POINTS = plan([16, 8], [2], [True], seeds=[0])  # two configurations
 
 
@@ -36,36 +39,53 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def swept(world: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("sweep") / "sweep"
     # 5 m, not 18 m: every scan of a 6 m-radius loop lies within 18 m of every other
-    return out, run_sweep(None, world, POINTS, out, OVERRIDES, radius=5.0, command="placecell bench sweep (test)")
+    return out, run_sweep(
+        None, world, POINTS, out, OVERRIDES, radius=5.0, command="placecell bench sweep (test)"
+    )
 
 
 def test_plan_and_parsing() -> None:
     points = plan([16, 512], [20, 10], [True, False], seeds=[0, 1])
     assert len(points) == 16 and points[0].name == "emb16-dec20-normon-seed0"
-    assert points[0].overrides() == ["model.embedding_dim=16", "augment.decimation=20", "model.normalize=true",
-                                     "train.seed=0"]
+    assert points[0].overrides() == [
+        "model.embedding_dim=16",
+        "augment.decimation=20",
+        "model.normalize=true",
+        "train.seed=0",
+    ]
     assert parse_ints("16, 512,1024", "--embedding") == [16, 512, 1024]
     assert parse_switches("on,off", "--normalize") == [True, False]
-    with pytest.raises(ConfigError, match="--embedding: expected a comma-separated list of positive integers"):
+    with pytest.raises(
+        ConfigError, match="--embedding: expected a comma-separated list of positive integers"
+    ):
         parse_ints("16,big", "--embedding")
     with pytest.raises(ConfigError, match="--normalize"):
         parse_switches("maybe", "--normalize")
-    with pytest.raises(ConfigError, match="override 'model.embedding_dim=32': the sweep sets this key itself"):
+    with pytest.raises(
+        ConfigError, match="override 'model.embedding_dim=32': the sweep sets this key itself"
+    ):
         run_sweep(None, "nowhere", points, Path("unused"), ["model.embedding_dim=32"])
 
 
-def test_table_has_one_row_group_per_config_equal_to_each_runs_metrics(swept: tuple[Path, dict]) -> None:
+def test_table_has_one_row_group_per_config_equal_to_each_runs_metrics(
+    swept: tuple[Path, dict],
+) -> None:
     out, result = swept
     assert result == read(out / "sweep.json")
     assert [e["name"] for e in result["entries"]] == [p.name for p in POINTS]
     assert all(e["status"] == "done" and e["action"] == "trained" for e in result["entries"])
-    assert result["maps"] == ["loop-a", "loop-b"] and result["command"] == "placecell bench sweep (test)"
+    assert (
+        result["maps"] == ["loop-a", "loop-b"]
+        and result["command"] == "placecell bench sweep (test)"
+    )
     columns, rows = table(result)
     assert columns[:4] == ["emb size", "point decim", "emb norm", "metric"]
     assert len(rows) == 2 * len(POINTS)  # a Recall@1 row and a Recall@1 % row per configuration
     for i, entry in enumerate(result["entries"]):
         run = out / entry["run"]
-        assert run.name.startswith(entry["name"] + "-") and (run / "checkpoints" / "last.pt").is_file()
+        assert (
+            run.name.startswith(entry["name"] + "-") and (run / "checkpoints" / "last.pt").is_file()
+        )
         ev, tr = read(run / "eval-last" / "metrics.json"), read(run / "metrics.json")
         val = ev["metrics"]["sets"]["val"]
         r1, r1p = rows[2 * i], rows[2 * i + 1]
@@ -82,27 +102,55 @@ def test_table_has_one_row_group_per_config_equal_to_each_runs_metrics(swept: tu
     assert f"| {rows[0][4]:.3f} | {rows[0][5]:.3f} |" in md
 
 
-def test_rerun_skips_finished_configs(swept: tuple[Path, dict], world: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_rerun_skips_finished_configs(
+    swept: tuple[Path, dict], world: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out, result = swept
-    files = [out / e["run"] / name for e in result["entries"] for name in ("checkpoints/last.pt",
-                                                                            "eval-last/metrics.json")]
+    files = [
+        out / e["run"] / name
+        for e in result["entries"]
+        for name in ("checkpoints/last.pt", "eval-last/metrics.json")
+    ]
     before = [f.stat().st_mtime_ns for f in files]
-    args = ["bench", "sweep", "--config", str(_config_file(out)), "--dataroot", str(world), "--embedding", "16,8",
-            "--decimation", "2", "--normalize", "on", "--radius", "5", "--out", str(out), *OVERRIDES]
+    args = [
+        "bench",
+        "sweep",
+        "--config",
+        str(_config_file(out)),
+        "--dataroot",
+        str(world),
+        "--embedding",
+        "16,8",
+        "--decimation",
+        "2",
+        "--normalize",
+        "on",
+        "--radius",
+        "5",
+        "--out",
+        str(out),
+        *OVERRIDES,
+    ]
     monkeypatch.setattr(sys, "argv", ["/venv/bin/placecell", *args])  # what the console script sees
     monkeypatch.setenv("COLUMNS", "200")
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 0, again.output
     assert "Recall@1" in again.output and "loop-a" in again.output  # the rich table
-    assert [f.stat().st_mtime_ns for f in files] == before  # nothing retrained, nothing re-evaluated
+    assert [
+        f.stat().st_mtime_ns for f in files
+    ] == before  # nothing retrained, nothing re-evaluated
     redone = read(out / "sweep.json")
     assert [e["action"] for e in redone["entries"]] == ["skipped", "skipped"]
     assert [e["recall@1"] for e in redone["entries"]] == [e["recall@1"] for e in result["entries"]]
-    assert redone["command"].startswith("placecell bench sweep --config") and "--radius 5" in redone["command"]
+    assert (
+        redone["command"].startswith("placecell bench sweep --config")
+        and "--radius 5" in redone["command"]
+    )
 
 
 def _config_file(out: Path) -> Path:
-    """An empty YAML file: the sweep's base is the defaults, as in the fixture's run_sweep(None, ...)."""
+    """An empty YAML file: the sweep's base is the
+    defaults, as in the fixture's run_sweep(None, ...)."""
     path = out.parent / "base.yaml"
     path.write_text("{}\n")
     return path
@@ -121,40 +169,69 @@ def test_interrupted_sweep_resumes(swept: tuple[Path, dict], world: Path, tmp_pa
     assert out / again["entries"][0]["run"] == run and len(run_folders(out, POINTS[0].name)) == 1
     assert f"resumed from {run / 'checkpoints' / 'last.pt'}" in (run / "train.log").read_text()
     for entry, ref in zip(again["entries"], read(reference / "sweep.json")["entries"]):
-        assert_same_weights(out / entry["run"] / "checkpoints" / "last.pt",
-                            reference / ref["run"] / "checkpoints" / "last.pt")
+        assert_same_weights(
+            out / entry["run"] / "checkpoints" / "last.pt",
+            reference / ref["run"] / "checkpoints" / "last.pt",
+        )
         assert entry["recall@1"] == ref["recall@1"]  # same weights, same evaluation
 
 
 def test_a_run_with_other_settings_is_refused(swept: tuple[Path, dict], world: Path) -> None:
     out, _ = swept
-    with pytest.raises(ConfigError, match=r"other settings \(train.lr: 0.001 in the run, 0.005 now"):
+    with pytest.raises(
+        ConfigError, match=r"other settings \(train.lr: 0.001 in the run, 0.005 now"
+    ):
         run_sweep(None, world, POINTS[:1], out, [*OVERRIDES, "train.lr=0.005"])
 
 
-def test_quality_table_every_radius_with_provenance(world: Path, tmp_path: Path,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_quality_table_every_radius_with_provenance(
+    world: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "quality"
-    args = ["bench", "quality", "--config", str(_config_file(out)), "--dataroot", str(world), "--out", str(out),
-            *OVERRIDES, "model.embedding_dim=16", "augment.decimation=2"]
+    args = [
+        "bench",
+        "quality",
+        "--config",
+        str(_config_file(out)),
+        "--dataroot",
+        str(world),
+        "--out",
+        str(out),
+        *OVERRIDES,
+        "model.embedding_dim=16",
+        "augment.decimation=2",
+    ]
     monkeypatch.setattr(sys, "argv", ["/venv/bin/placecell", *args])
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     q = read(out / "quality.json")
-    assert q["command"].startswith("placecell bench quality --config") and "--dataroot" in q["command"]
-    assert q["machine"]["cpu"] == provenance.cpu_model() and q["machine"]["torch"] and q["machine"]["cores"] >= 1
+    assert (
+        q["command"].startswith("placecell bench quality --config") and "--dataroot" in q["command"]
+    )
+    assert (
+        q["machine"]["cpu"] == provenance.cpu_model()
+        and q["machine"]["torch"]
+        and q["machine"]["cores"] >= 1
+    )
     ev = read(Path(q["eval_file"]))
     for qset, tab in q["tables"].items():
         for name in ["loop-a", "loop-b"]:
             for r in ("2", "5", "9", "18", "25"):
                 got = ev["metrics"]["sets"][qset]["maps"][name]["radii"][r]
-                assert tab[name][r]["recall@1"] == got["recall@1"] and tab[name][r]["recall@1%"] == got["recall@1%cls"]
+                assert (
+                    tab[name][r]["recall@1"] == got["recall@1"]
+                    and tab[name][r]["recall@1%"] == got["recall@1%cls"]
+                )
     md = (out / "quality.md").read_text()
-    assert "| map | queries | metric | 2 m | 5 m | 9 m | 18 m | 25 m |" in md and q["machine"]["cpu"] in md
+    assert (
+        "| map | queries | metric | 2 m | 5 m | 9 m | 18 m | 25 m |" in md
+        and q["machine"]["cpu"] in md
+    )
 
 
-def test_a_failing_point_is_recorded_and_the_grid_goes_on(swept: tuple[Path, dict], world: Path, tmp_path: Path,
-                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failing_point_is_recorded_and_the_grid_goes_on(
+    swept: tuple[Path, dict], world: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import shutil
 
     from placecell.studies import sweep
@@ -177,10 +254,20 @@ def test_a_failing_point_is_recorded_and_the_grid_goes_on(swept: tuple[Path, dic
     assert rows[0][-1] == "failed: RuntimeError: out of memory (simulated)"
 
 
-def test_training_numbers_of_a_run_stopped_in_its_first_epoch_use_train_seconds(tmp_path: Path) -> None:
+def test_training_numbers_of_a_run_stopped_in_its_first_epoch_use_train_seconds(
+    tmp_path: Path,
+) -> None:
     from placecell.studies.runner import training_numbers
 
-    (tmp_path / "metrics.json").write_text(json.dumps(
-        {"status": "stopped at train.max_minutes=2.0", "history": [], "train_seconds": 118.5, "steps": 40}))
+    (tmp_path / "metrics.json").write_text(
+        json.dumps(
+            {
+                "status": "stopped at train.max_minutes=2.0",
+                "history": [],
+                "train_seconds": 118.5,
+                "steps": 40,
+            }
+        )
+    )
     numbers = training_numbers(tmp_path)
     assert numbers["train_s"] == 118.5 and numbers["epochs"] == 0 and numbers["epoch_s"] is None

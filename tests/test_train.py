@@ -17,62 +17,18 @@ import numpy as np
 import pytest
 import torch
 
-from placecell.config import Config, ConfigError, dump, load_config
-from placecell.train import train
-from placecell.training.checkpoint import CheckpointError, load_checkpoint, load_trained
-
-STEPS_PER_EPOCH = 8  # 2 maps × 3 laps × 12 scans = 72 scans → 64 training scans → 8 batches of 8
-
-
-def make_loop_world(root: Path, laps: int = 3, per_lap: int = 12, points: int = 160, seed: int = 0) -> Path:
-    """A folder dataset (real .npy scans + poses.csv): two maps, each a 6 m-radius loop driven ``laps``
-    times, so the later (validation) scans revisit training cells. Each scan sees its map's landmarks
-    from its own pose, so the scans of one place look alike."""
-    root.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-    rows, t = ["file,timestamp,x,y,yaw,map"], 0
-    for m, name in enumerate(("loop-a", "loop-b")):
-        landmarks = rng.uniform(-30, 30, size=(40, 3)).astype(np.float32)
-        for lap in range(laps):
-            for i in range(per_lap):
-                a = 2 * math.pi * i / per_lap
-                x, y = 6 * math.cos(a), 6 * math.sin(a)
-                local = landmarks[rng.integers(0, 40, points)] + rng.normal(0, 0.3, (points, 3)).astype(np.float32)
-                local[:, :2] -= np.array([x, y], dtype=np.float32)
-                cloud = np.concatenate([local, rng.uniform(0, 255, (points, 1)).astype(np.float32)], axis=1)
-                np.save(root / f"{name}_{lap}_{i:02d}.npy", cloud)
-                rows.append(f"{name}_{lap}_{i:02d}.npy,{t},{x + 100 * m:.3f},{y:.3f},{a:.3f},{name}")
-                t += 1_000_000
-    (root / "poses.csv").write_text("\n".join(rows) + "\n")
-    return root
-
-
-TINY = [
-    "model.preset=lite", "model.embedding_dim=16", "model.fc_widths=[16]",
-    "model.levels=[{centroids: 16, radius: 4.0, neighbours: 8, widths: [16]}, "
-    "{centroids: null, radius: 70.0, widths: [16]}]",
-    "augment.decimation=2", "augment.num_points=48", "train.batch_size=8", "train.workers=0",
-    "train.threads=1", "train.epochs=2", "train.log_every=2", "eval.batch_size=32", "train.device=cpu",
-]
-
-
-def tiny_config(world: Path, runs: Path, *extra: str) -> Config:
-    return load_config(None, [*TINY, f"data.dataroot={world}", f"run.runs_dir={runs}", *extra])
-
-
-def weights(ckpt: Path) -> dict[str, torch.Tensor]:
-    return load_checkpoint(ckpt)[1]["model"]
-
-
-def assert_same_weights(a: Path, b: Path) -> None:
-    wa, wb = weights(a), weights(b)
-    assert wa.keys() == wb.keys()
-    different = [k for k in wa if not torch.equal(wa[k], wb[k])]
-    assert not different, f"weights differ: {different[:5]}"
-
-
-def history(run: Path) -> list[dict]:
-    return json.loads((run / "metrics.json").read_text())["history"]
+from helpers import (
+    STEPS_PER_EPOCH,
+    assert_same_weights,
+    history,
+    make_loop_world,
+    tiny_config,
+    weights,
+)
+from placecell.config import dump, load_config
+from placecell.errors import CheckpointError, ConfigError
+from placecell.models.trained import load_checkpoint, load_trained
+from placecell.training.loop import train
 
 
 @pytest.fixture(scope="module")
@@ -89,11 +45,19 @@ def straight(world: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_run_folder_holds_everything(straight: Path) -> None:
     assert straight.name.startswith("straight-")
     assert (straight.parent / "latest").resolve() == straight.resolve()
-    for name in ("config.yaml", "train.log", "metrics.json", "metrics.md", "checkpoints/last.pt",
-                 "checkpoints/best.pt"):
+    for name in (
+        "config.yaml",
+        "train.log",
+        "metrics.json",
+        "metrics.md",
+        "checkpoints/last.pt",
+        "checkpoints/best.pt",
+    ):
         assert (straight / name).is_file(), name
     assert list((straight / "tb").glob("events.out.tfevents.*"))
-    assert load_config(straight / "config.yaml").run.name == "straight"  # the resolved config reads back
+    assert (
+        load_config(straight / "config.yaml").run.name == "straight"
+    )  # the resolved config reads back
     m = json.loads((straight / "metrics.json").read_text())
     assert m["status"] == "finished" and m["epochs_done"] == 2 and m["steps"] == 2 * STEPS_PER_EPOCH
     assert m["train_scans"] == 64 and m["num_classes"] > 1 and m["load_failures"]["count"] == 0
@@ -104,34 +68,55 @@ def test_run_folder_holds_everything(straight: Path) -> None:
     assert m["best"]["metric"] == "recall@1/18m" and m["best"]["epoch"] in (1, 2)
     ckpt = load_checkpoint(straight / "checkpoints" / "last.pt")[1]
     assert ckpt["epoch"] == 2 and ckpt["epoch_step"] == 0 and ckpt["step"] == 2 * STEPS_PER_EPOCH
-    assert len(ckpt["rng"]) == 1 and set(ckpt["rng"][0]) >= {"python", "numpy", "torch"}  # one state per rank
+    assert len(ckpt["rng"]) == 1 and set(ckpt["rng"][0]) >= {
+        "python",
+        "numpy",
+        "torch",
+    }  # one state per rank
     assert ckpt["class_checksum"] == ckpt["classes"]["checksum"]
     assert "step 16: loss" in (straight / "train.log").read_text()
 
 
 def test_checkpoint_gives_a_model_that_embeds(straight: Path) -> None:
     trained = load_trained(straight / "checkpoints" / "best.pt")
-    assert trained.classes.num_classes == json.loads((straight / "metrics.json").read_text())["num_classes"]
+    assert (
+        trained.classes.num_classes
+        == json.loads((straight / "metrics.json").read_text())["num_classes"]
+    )
     emb = trained.model.embed(torch.randn(3, 48, 5))
     assert emb.shape == (3, 16) and torch.allclose(emb.norm(dim=1), torch.ones(3), atol=1e-5)
 
 
-def test_same_seed_same_weights_with_any_worker_count(world: Path, straight: Path, tmp_path: Path) -> None:
+def test_same_seed_same_weights_with_any_worker_count(
+    world: Path, straight: Path, tmp_path: Path
+) -> None:
     again = train(tiny_config(world, tmp_path, "train.workers=2"))
     assert_same_weights(straight / "checkpoints" / "last.pt", again / "checkpoints" / "last.pt")
     assert [h["loss"] for h in history(again)] == [h["loss"] for h in history(straight)]
-    other = train(tiny_config(world, tmp_path, "train.seed=1", "train.epochs=1", "train.val_every=0"))
-    assert not torch.equal(weights(other / "checkpoints" / "last.pt")["head.weight"],
-                           weights(straight / "checkpoints" / "last.pt")["head.weight"])
-    assert json.loads((other / "metrics.json").read_text())["best"]["metric"].startswith("last epoch")
+    other = train(
+        tiny_config(world, tmp_path, "train.seed=1", "train.epochs=1", "train.val_every=0")
+    )
+    assert not torch.equal(
+        weights(other / "checkpoints" / "last.pt")["head.weight"],
+        weights(straight / "checkpoints" / "last.pt")["head.weight"],
+    )
+    assert json.loads((other / "metrics.json").read_text())["best"]["metric"].startswith(
+        "last epoch"
+    )
 
 
-@pytest.mark.parametrize("stop_at", [STEPS_PER_EPOCH, STEPS_PER_EPOCH + 3], ids=["epoch-end", "mid-epoch"])
-def test_resume_matches_an_uninterrupted_run(world: Path, straight: Path, tmp_path: Path, stop_at: int) -> None:
+@pytest.mark.parametrize(
+    "stop_at", [STEPS_PER_EPOCH, STEPS_PER_EPOCH + 3], ids=["epoch-end", "mid-epoch"]
+)
+def test_resume_matches_an_uninterrupted_run(
+    world: Path, straight: Path, tmp_path: Path, stop_at: int
+) -> None:
     run = train(tiny_config(world, tmp_path, f"train.max_steps={stop_at}"))
     ckpt = load_checkpoint(run)[1]
     assert ckpt["step"] == stop_at and ckpt["epoch_step"] == stop_at % STEPS_PER_EPOCH
-    assert json.loads((run / "metrics.json").read_text())["status"].startswith("stopped at train.max_steps")
+    assert json.loads((run / "metrics.json").read_text())["status"].startswith(
+        "stopped at train.max_steps"
+    )
     resumed = train(tiny_config(world, tmp_path), resume=run)
     assert resumed == run  # the run continues in its own folder
     assert_same_weights(straight / "checkpoints" / "last.pt", run / "checkpoints" / "last.pt")
@@ -140,7 +125,9 @@ def test_resume_matches_an_uninterrupted_run(world: Path, straight: Path, tmp_pa
 
 
 def test_resume_refuses_another_model_or_class_set(world: Path, straight: Path) -> None:
-    with pytest.raises(CheckpointError, match=r"another model \(model.embedding_dim: 16 in the checkpoint, 32 now"):
+    with pytest.raises(
+        CheckpointError, match=r"another model \(model.embedding_dim: 16 in the checkpoint, 32 now"
+    ):
         train(tiny_config(world, straight.parent, "model.embedding_dim=32"), resume=straight)
     with pytest.raises(CheckpointError, match="another class set"):
         train(tiny_config(world, straight.parent, "data.cell_size=2.0"), resume=straight)
@@ -165,10 +152,16 @@ def test_bad_scans_are_counted_replaced_and_reported(world: Path, tmp_path: Path
     (bad_world / "loop-a_0_04.npy").unlink()  # fails the listing check
     run = train(tiny_config(bad_world, tmp_path / "runs", "train.epochs=1", "train.val_every=0"))
     m = json.loads((run / "metrics.json").read_text())
-    assert m["listing_problems"]["count"] == 1 and "loop-a_0_04" in json.dumps(m["listing_problems"])
+    assert m["listing_problems"]["count"] == 1 and "loop-a_0_04" in json.dumps(
+        m["listing_problems"]
+    )
     assert m["train_scans"] == 63
     fails = m["load_failures"]
-    assert fails["count"] == 1 and fails["scans_affected"] == 1 and "loop-a_0_03" in fails["scans"][0]["path"]
+    assert (
+        fails["count"] == 1
+        and fails["scans_affected"] == 1
+        and "loop-a_0_03" in fails["scans"][0]["path"]
+    )
     assert "failed to load" in (run / "train.log").read_text()
     assert m["steps"] == 7  # the epoch ran in full: the bad sample was replaced, not dropped
 
@@ -177,12 +170,19 @@ def test_sigkill_mid_epoch_resumes_from_last(world: Path, straight: Path, tmp_pa
     cfg = tiny_config(world, tmp_path, "train.log_every=1")
     cfg_file = tmp_path / "cfg.yaml"
     cfg_file.write_text(dump(cfg))
-    code = "import sys; from placecell.cli import main; sys.argv = ['placecell'] + sys.argv[1:]; main()"
+    code = (
+        "import sys; from placecell.cli import main; "
+        "sys.argv = ['placecell'] + sys.argv[1:]; main()"
+    )
     env = {**os.environ, "PLACECELL_QUIET": "1", "OMP_NUM_THREADS": "1"}
     err = tmp_path / "stderr.txt"
     with open(err, "w") as err_file:
-        proc = subprocess.Popen([sys.executable, "-c", code, "train", "--config", str(cfg_file)], env=env,
-                                stdout=subprocess.DEVNULL, stderr=err_file)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code, "train", "--config", str(cfg_file)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=err_file,
+        )
     log = None
     deadline = time.monotonic() + 120
     try:
@@ -200,7 +200,9 @@ def test_sigkill_mid_epoch_resumes_from_last(world: Path, straight: Path, tmp_pa
     run = log.parent
     done = log.read_text().count(" done: loss")  # epochs finished before the kill
     ckpt = load_checkpoint(run)[1]
-    assert ckpt["epoch"] == done >= 1 and ckpt["epoch_step"] == 0  # at most the epoch in progress is lost
+    assert (
+        ckpt["epoch"] == done >= 1 and ckpt["epoch_step"] == 0
+    )  # at most the epoch in progress is lost
     train(load_config(run / "config.yaml"), resume=run)
     assert_same_weights(straight / "checkpoints" / "last.pt", run / "checkpoints" / "last.pt")
 
@@ -212,22 +214,38 @@ def test_train_cli_prints_the_run_folder(world: Path, tmp_path: Path) -> None:
 
     cfg_file = tmp_path / "cfg.yaml"
     cfg_file.write_text(dump(tiny_config(world, tmp_path / "runs")))
-    res = CliRunner().invoke(app, ["train", "--config", str(cfg_file), "train.epochs=1", "train.val_every=0"])
+    res = CliRunner().invoke(
+        app, ["train", "--config", str(cfg_file), "train.epochs=1", "train.val_every=0"]
+    )
     assert res.exit_code == 0, res.output
     run = (tmp_path / "runs" / "latest").resolve()
     assert f"run folder: {run}" in res.output
-    res = CliRunner().invoke(app, ["train", "--resume", str(run), "train.epochs=2", "train.val_every=0"])
+    res = CliRunner().invoke(
+        app, ["train", "--resume", str(run), "train.epochs=2", "train.val_every=0"]
+    )
     assert res.exit_code == 0, res.output
-    assert load_checkpoint(run)[1]["epoch"] == 2 and load_config(run / "config.yaml").train.epochs == 2
+    assert (
+        load_checkpoint(run)[1]["epoch"] == 2 and load_config(run / "config.yaml").train.epochs == 2
+    )
 
 
 def test_trains_on_the_simulated_nuscenes_world(tiny_world: Path, tmp_path: Path) -> None:
-    cfg = load_config(None, [*TINY, f"data.dataroot={tiny_world}", f"run.runs_dir={tmp_path}", "train.epochs=1",
-                             "augment.decimation=20", "augment.num_points=64", "train.batch_size=16"])
+    cfg = tiny_config(
+        tiny_world,
+        tmp_path,
+        "train.epochs=1",
+        "augment.decimation=20",
+        "augment.num_points=64",
+        "train.batch_size=16",
+    )
     run = train(cfg)
     m = json.loads((run / "metrics.json").read_text())
-    assert m["status"] == "finished" and m["train_scans"] > 0 and m["steps"] == m["train_scans"] // 16
+    assert (
+        m["status"] == "finished" and m["train_scans"] > 0 and m["steps"] == m["train_scans"] // 16
+    )
     assert m["load_failures"]["count"] == 0 and m["listing_problems"]["count"] == 0
-    val = m["history"][0]["val"]  # the tiny world may have no matched val query: recall is then null
+    val = m["history"][0][
+        "val"
+    ]  # the tiny world may have no matched val query: recall is then null
     assert val["n_queries"] >= 0 and (val["recall@1/18m"] is None or 0 <= val["recall@1/18m"] <= 1)
     assert load_trained(run).classes.num_classes == m["num_classes"]

@@ -4,14 +4,14 @@
         [--rates 1.0 0.1] [--extra 1000000:0.02] [--threads 2] [--out head.json]
 
 Each configuration runs in a fresh subprocess (so peak RSS is its own): a ``roads`` grid layout
-of C cells on 4 maps (:func:`placecell.heads.scale_layouts.grid_layout`), its r = 1 neighbour
-table, a :class:`~placecell.heads.PartialFCHead` (linear logits + bias, the paper's decoder) with
-:class:`~placecell.heads.RowAdam`, and head steps (forward + backward + optimiser step) on batch
-64 × 512-d. The baseline in the same run is the dense 17,061-class head: ``nn.Linear`` +
-:class:`~placecell.losses.MaskedCrossEntropy` + ``torch.optim.Adam``. A configuration whose
-estimated memory exceeds 80 % of ``MemAvailable`` is skipped and reported as such. The machine is
-shared: compare the ratios of one run, not absolute times across runs. Prints a table, then one
-JSON line on stdout (also written to ``--out``).
+of C cells on 4 maps (:func:`placecell.models.partial_fc.scale_layouts.grid_layout`), its r = 1
+neighbour table, a :class:`~placecell.models.partial_fc.PartialFCHead` (linear logits + bias, the
+paper's decoder) with :class:`~placecell.models.partial_fc.RowAdam`, and head steps (forward +
+backward + optimiser step) on batch 64 × 512-d. The baseline in the same run is the dense
+17,061-class head: ``nn.Linear`` + :class:`~placecell.losses.MaskedCrossEntropy` +
+``torch.optim.Adam``. A configuration whose estimated memory exceeds 80 % of ``MemAvailable`` is
+skipped and reported as such. The machine is shared: compare the ratios of one run, not absolute
+times across runs. Prints a table, then one JSON line on stdout (also written to ``--out``).
 """
 
 from __future__ import annotations
@@ -52,9 +52,9 @@ def run_one(cfg: dict) -> dict:
     """One configuration, in this (fresh) process."""
     import torch
 
-    from placecell.heads import PartialFCHead, RowAdam
-    from placecell.heads.scale_layouts import grid_layout
     from placecell.losses import MaskedCrossEntropy
+    from placecell.models.partial_fc import PartialFCHead, RowAdam
+    from placecell.models.partial_fc.scale_layouts import grid_layout
 
     torch.set_num_threads(cfg["threads"])
     torch.manual_seed(0)
@@ -67,7 +67,9 @@ def run_one(cfg: dict) -> dict:
     gen = torch.Generator().manual_seed(1)
 
     def batch():
-        emb = torch.nn.functional.normalize(torch.randn(BATCH, DIM, generator=gen), dim=1).requires_grad_()
+        emb = torch.nn.functional.normalize(
+            torch.randn(BATCH, DIM, generator=gen), dim=1
+        ).requires_grad_()
         return emb, torch.randint(0, classes, (BATCH,), generator=gen)
 
     if cfg["mode"] == "dense":
@@ -106,7 +108,9 @@ def run_one(cfg: dict) -> dict:
     times: list[float] = []
     cpu: list[float] = []
     t_start = time.perf_counter()
-    while len(times) < cfg["min_steps"] or (time.perf_counter() - t_start < cfg["min_seconds"] and len(times) < 50):
+    while len(times) < cfg["min_steps"] or (
+        time.perf_counter() - t_start < cfg["min_seconds"] and len(times) < 50
+    ):
         t, c = time.perf_counter(), time.process_time()
         step()
         times.append(time.perf_counter() - t)
@@ -139,7 +143,11 @@ def launch(cfg: dict) -> dict:
     cmd = [sys.executable, __file__, "--one", json.dumps(cfg)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
-        last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+        last = (
+            proc.stderr.strip().splitlines()[-1]
+            if proc.stderr.strip()
+            else f"exit {proc.returncode}"
+        )
         return {**cfg, "error": last}
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -151,11 +159,23 @@ def memory_plan(bytes_per_class: float, sampled_row_bytes: float) -> list[dict]:
         shard = cells / 8
         persistent = shard * bytes_per_class / 2**30
         transient = 0.1 * shard * sampled_row_bytes / 2**30
-        logits = BATCH * 8 * 0.1 * shard * 4 * 3 / 2**30  # z, softmax (= its gradient), margin temps; N = 512
+        logits = (
+            BATCH * 8 * 0.1 * shard * 4 * 3 / 2**30
+        )  # z, softmax (= its gradient), margin temps; N = 512
         total = persistent + transient + logits
-        plans.append({"cells": cells, "gpus": 8, "rows_per_gpu": int(shard), "persistent_gib": round(persistent, 1),
-                      "transient_gib": round(transient + logits, 1), "total_gib": round(total, 1),
-                      "dense_adam_gib_per_gpu_if_model_parallel": round(shard * (16 * DIM + 16) / 2**30, 1)})
+        plans.append(
+            {
+                "cells": cells,
+                "gpus": 8,
+                "rows_per_gpu": int(shard),
+                "persistent_gib": round(persistent, 1),
+                "transient_gib": round(transient + logits, 1),
+                "total_gib": round(total, 1),
+                "dense_adam_gib_per_gpu_if_model_parallel": round(
+                    shard * (16 * DIM + 16) / 2**30, 1
+                ),
+            }
+        )
     return plans
 
 
@@ -174,15 +194,21 @@ def main() -> None:
         print(json.dumps(run_one(json.loads(args.one))))
         return
     os.environ.setdefault("COLUMNS", "200")  # a wide table even when stdout is a file
-    from placecell.report import print_table, track
+    from placecell.console import print_table, track
 
     common = {"threads": args.threads, "min_steps": args.min_steps, "min_seconds": args.min_seconds}
     configs = [{"mode": "dense", "classes": PAPER_CLASSES, "rate": 1.0, **common}]
-    configs += [{"mode": "partial_fc", "classes": c, "rate": r, **common} for c in args.classes for r in args.rates]
+    configs += [
+        {"mode": "partial_fc", "classes": c, "rate": r, **common}
+        for c in args.classes
+        for r in args.rates
+    ]
     for point in args.extra:
         c, r = point.split(":")
         configs.append({"mode": "partial_fc", "classes": int(c), "rate": float(r), **common})
-    configs.append(dict(configs[0]))  # the baseline again at the end: shows the drift of the machine's load
+    configs.append(
+        dict(configs[0])
+    )  # the baseline again at the end: shows the drift of the machine's load
     results = []
     for cfg in track(configs, "head configs", unit="config"):
         need, have = estimate_gib(cfg), mem_available_gib()
@@ -197,33 +223,85 @@ def main() -> None:
         if "step_ms_median" in r and base:
             r["ratio_to_dense_17k"] = round(r["step_ms_median"] / base, 2)
             r["cpu_ratio_to_dense_17k"] = round(r["step_cpu_ms_median"] / base_cpu, 2)
-    pfc_1e6 = next((r for r in results if r["mode"] == "partial_fc" and r["classes"] == 10**6 and r["rate"] == 0.1
-                    and "peak_rss_mib" in r), None)
+    pfc_1e6 = next(
+        (
+            r
+            for r in results
+            if r["mode"] == "partial_fc"
+            and r["classes"] == 10**6
+            and r["rate"] == 0.1
+            and "peak_rss_mib" in r
+        ),
+        None,
+    )
     sampled_row_bytes = (
         (pfc_1e6["peak_rss_mib"] - pfc_1e6["rss_before_head_mib"]) * 2**20 / pfc_1e6["sampled_rows"]
         - pfc_1e6["state_bytes_per_class"] * pfc_1e6["classes"] / pfc_1e6["sampled_rows"]
-        if pfc_1e6 else 4 * (DIM + 1) * 4
+        if pfc_1e6
+        else 4 * (DIM + 1) * 4
     )
     summary = {
-        "dim": DIM, "batch": BATCH, "threads": args.threads, "configs": results,
+        "dim": DIM,
+        "batch": BATCH,
+        "threads": args.threads,
+        "configs": results,
         "transient_bytes_per_sampled_row": round(sampled_row_bytes, 1),
         "memory_plan_8_gpus_rate_0.1": memory_plan(
             pfc_1e6["state_bytes_per_class"] if pfc_1e6 else ADAM_BYTES, max(sampled_row_bytes, 0.0)
         ),
     }
-    rows = [[r["mode"], r["classes"], r["rate"], r.get("sampled_rows"), r.get("state_bytes_per_class"),
-             r.get("table_bytes_per_class"), r.get("peak_rss_mib"), r.get("step_ms_median"),
-             r.get("ratio_to_dense_17k"), r.get("step_cpu_ms_median"), r.get("cpu_ratio_to_dense_17k"),
-             r.get("skipped") or r.get("error")] for r in results]
-    print_table("class head: memory and step time (batch 64, 512-d)",
-                ["head", "classes", "rate", "rows/step", "state B/class", "table B/class", "peak RSS MiB",
-                 "step ms", "× dense", "step CPU ms", "CPU × dense", "note"], rows,
-                caption=f"{args.threads} CPU threads; each config in a fresh process; × dense: the median of "
-                        "the dense 17k runs (first and last)")
-    print_table("memory per GPU, 8 GPUs, sample rate 0.1 (from the measured bytes)",
-                ["cells", "rows/GPU", "persistent GiB", "transient GiB", "total GiB", "dense Adam GiB/GPU"],
-                [[p["cells"], p["rows_per_gpu"], p["persistent_gib"], p["transient_gib"], p["total_gib"],
-                  p["dense_adam_gib_per_gpu_if_model_parallel"]] for p in summary["memory_plan_8_gpus_rate_0.1"]])
+    rows = [
+        [
+            r["mode"],
+            r["classes"],
+            r["rate"],
+            r.get("sampled_rows"),
+            r.get("state_bytes_per_class"),
+            r.get("table_bytes_per_class"),
+            r.get("peak_rss_mib"),
+            r.get("step_ms_median"),
+            r.get("ratio_to_dense_17k"),
+            r.get("step_cpu_ms_median"),
+            r.get("cpu_ratio_to_dense_17k"),
+            r.get("skipped") or r.get("error"),
+        ]
+        for r in results
+    ]
+    print_table(
+        "class head: memory and step time (batch 64, 512-d)",
+        [
+            "head",
+            "classes",
+            "rate",
+            "rows/step",
+            "state B/class",
+            "table B/class",
+            "peak RSS MiB",
+            "step ms",
+            "× dense",
+            "step CPU ms",
+            "CPU × dense",
+            "note",
+        ],
+        rows,
+        caption=f"{args.threads} CPU threads; each config in a fresh process; × dense: the median "
+        "of the dense 17k runs (first and last)",
+    )
+    print_table(
+        "memory per GPU, 8 GPUs, sample rate 0.1 (from the measured bytes)",
+        ["cells", "rows/GPU", "persistent GiB", "transient GiB", "total GiB", "dense Adam GiB/GPU"],
+        [
+            [
+                p["cells"],
+                p["rows_per_gpu"],
+                p["persistent_gib"],
+                p["transient_gib"],
+                p["total_gib"],
+                p["dense_adam_gib_per_gpu_if_model_parallel"],
+            ]
+            for p in summary["memory_plan_8_gpus_rate_0.1"]
+        ],
+    )
     line = json.dumps(summary)
     if args.out:
         atomic_write_text(args.out, line + "\n")

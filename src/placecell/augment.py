@@ -31,26 +31,8 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
-
-class AugmentConfig(BaseModel):
-    """Augmentation settings; defaults are the paper's (decimation 20) plus mild yaw/jitter/dropout."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    decimation: int = Field(default=20, ge=1, description="keep 1/k of the points (paper: 1, 5, 10, 20)")
-    yaw: bool = Field(default=True, description="random rotation about z (training only)")
-    jitter_sigma: float = Field(default=0.02, ge=0, description="Gaussian xyz jitter σ, metres")
-    jitter_clip: float = Field(default=0.05, ge=0, description="jitter clipped to ±clip metres")
-    dropout: float = Field(default=0.1, ge=0, lt=1, description="drop up to this fraction more")
-    num_points: int | None = Field(default=None, ge=1, description="points per sample; None: nominal // k")
-    nominal_points: int = Field(default=32768, ge=1, description="nominal sweep size (HDL-32E ≈ 34k)")
-
-    @property
-    def points_per_sample(self) -> int:
-        """Rows per batched sample: ``num_points`` or ``nominal_points // decimation``."""
-        return self.num_points or max(1, self.nominal_points // self.decimation)
+from placecell.config import AugmentConfig
 
 
 def _check(points: np.ndarray) -> None:

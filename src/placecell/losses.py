@@ -1,10 +1,10 @@
 """Masked cross-entropy: neighbouring cells are neither target nor negative (the paper's loss).
 
 For a sample of class ``t`` with logits ``z`` (B, C) and the neighbour table ``Nb`` (C, M) from
-:meth:`placecell.labels.ClassSpace.neighbour_table` (classes within r cells on the same map,
+:meth:`placecell.places.labels.ClassSpace.neighbour_table` (classes within r cells on the same map,
 padded with -1):
 
-1. margin (only on cosine logits from :class:`~placecell.models.heads.NormalizedHead`):
+1. margin (only on cosine logits from :class:`~placecell.models.decoders.NormalizedHead`):
    CosFace ``z_t ← cos θ_t - m``; ArcFace ``z_t ← cos(θ_t + m)`` (``cos θ_t - m·sin m`` once
    ``θ_t + m > π``, where the cosine would turn back up); then every logit ``z ← s·z``;
 2. mask: ``z_c ← -∞`` for every ``c ∈ Nb[t]``, ``c ≠ t`` (the target always keeps its logit);
@@ -32,22 +32,13 @@ from typing import Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor, nn
+
+from placecell.config import LossConfig
 
 Margin = Literal["none", "cosface", "arcface"]
 DEFAULT_MARGIN = {"cosface": 0.4, "arcface": 0.5}  # insightface's settings
 _ACOS_EPS = 1e-7  # keeps d acos / dx finite at |cos| = 1
-
-
-class LossConfig(BaseModel):
-    """Loss settings; the margin type follows ``model.head`` (see :func:`build_loss`)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    neighbour_radius: int = Field(default=1, ge=0, description="mask classes within r cells (1: 8 cells)")
-    scale: float = Field(default=64.0, gt=0, description="logit scale s for CosFace / ArcFace")
-    margin: float | None = Field(default=None, ge=0, description="m; None: 0.4 CosFace, 0.5 ArcFace")
 
 
 def mask_neighbours(logits: Tensor, targets: Tensor, neighbours: Tensor) -> Tensor:
@@ -124,7 +115,9 @@ class MaskedCrossEntropy(nn.Module):
 
     def extra_repr(self) -> str:
         m = self.neighbours.shape[1]
-        return f"classes={self.num_classes}, M={m}, margin={self.margin}, m={self.m}, s={self.scale}"
+        return (
+            f"classes={self.num_classes}, M={m}, margin={self.margin}, m={self.m}, s={self.scale}"
+        )
 
 
 def build_loss(cfg: LossConfig, head: str, neighbours: Tensor | np.ndarray) -> MaskedCrossEntropy:

@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 from placecell.config import Config, load_config
+from placecell.console import info
 from placecell.data import open_dataset
-from placecell.evaluate import evaluate_checkpoint
-from placecell.protocols import Split, make_split
-from placecell.report import info
+from placecell.evaluation.evaluate import evaluate_checkpoint
+from placecell.places.protocols import Split, make_split
+from placecell.places.table1 import compute_stats
 from placecell.sim.simulate import simulate
-from placecell.stats import compute_stats
-from placecell.train import train
+from placecell.training.loop import train
 
 
 @dataclass
@@ -37,16 +37,23 @@ def demo_config(config: Path, dataroot: Path, overrides: list[str]) -> Config:
     return load_config(config, [f"data.dataroot={dataroot}", *overrides])
 
 
-def run_demo(config: Path, world: Path, profile: str = "small", seed: int = 0,
-             overrides: list[str] | None = None) -> DemoResult:
+def run_demo(
+    config: Path,
+    world: Path,
+    profile: str = "small",
+    seed: int = 0,
+    overrides: list[str] | None = None,
+) -> DemoResult:
     """Simulate (if needed), show the data, train, evaluate: the whole method on one machine."""
     dataroot = simulate(profile, seed, world)
     cfg = demo_config(config, dataroot, list(overrides or []))
     dataset = open_dataset(dataroot)
     split = make_split(dataset.records, cfg.data.protocol, cfg.data.cell_size, cfg.data.split_unit)
     stats = compute_stats(dataset, split)
-    info(f"training {cfg.model.preset} model on {len(split.train_records()):,} scans "
-         f"({split.classes.num_classes:,} classes)")
+    info(
+        f"training {cfg.model.preset} model on {len(split.train_records()):,} scans "
+        f"({split.classes.num_classes:,} classes)"
+    )
     run_dir = train(cfg)
     evaluation = evaluate_checkpoint(run_dir)
     return DemoResult(dataroot, stats, split, run_dir, evaluation)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import tempfile
 import time
@@ -32,11 +33,26 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from placecell.data.record import DataError
+import numpy as np
+
+from placecell.errors import DataError
 
 CHECKPOINT_SUFFIX = ".pt"
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+def json_safe(obj: Any) -> Any:
+    """NaN/inf → None and numpy scalars → Python, so metrics.json is strict JSON and compares equal."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:
@@ -122,7 +138,9 @@ class RunDir:
         return self.root / "tb"
 
 
-def create_run(runs_dir: Path | str, name: str, config_yaml: str, now: datetime | None = None) -> RunDir:
+def create_run(
+    runs_dir: Path | str, name: str, config_yaml: str, now: datetime | None = None
+) -> RunDir:
     """Make a fresh run folder, write its resolved config, and point ``runs_dir/latest`` at it.
 
     Two runs started in the same second get ``-2``, ``-3``, ... suffixes instead of sharing a folder.
@@ -159,13 +177,18 @@ def find_run(path: Path | str) -> RunDir:
     """The run folder that ``path`` names: a run folder, a ``latest`` link, or a file inside a run."""
     path = Path(path)
     if not path.exists():
-        raise DataError(path, "no such run folder or checkpoint", "pass a folder under runs/ or a .pt file")
+        raise DataError(
+            path, "no such run folder or checkpoint", "pass a folder under runs/ or a .pt file"
+        )
     p = path.resolve()
     for candidate in (p, *p.parents):
         if (candidate / "config.yaml").is_file() and (candidate / "checkpoints").is_dir():
             return RunDir(candidate)
-    raise DataError(path, "not inside a run folder (no config.yaml beside a checkpoints/ folder)",
-                    "pass a folder written by `placecell train`")
+    raise DataError(
+        path,
+        "not inside a run folder (no config.yaml beside a checkpoints/ folder)",
+        "pass a folder written by `placecell train`",
+    )
 
 
 def resolve_checkpoint(path: Path | str) -> Path:
@@ -175,7 +198,9 @@ def resolve_checkpoint(path: Path | str) -> Path:
         return path
     run = find_run(path)
     if not run.last.is_file():
-        raise DataError(run.last, "the run has no checkpoint yet", "it stopped before its first epoch ended")
+        raise DataError(
+            run.last, "the run has no checkpoint yet", "it stopped before its first epoch ended"
+        )
     return run.last
 
 

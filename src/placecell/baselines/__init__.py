@@ -6,6 +6,11 @@ The learned range-image baseline (OverlapTransformer-style) is a model: see
 :mod:`placecell.models.range_image`.
 """
 
-from placecell.baselines.scan_context import ScanContext, ScanContextDatabase, SearchResult, shift_distances
+from placecell.baselines.scan_context import (
+    ScanContext,
+    ScanContextDatabase,
+    SearchResult,
+    shift_distances,
+)
 
 __all__ = ["ScanContext", "ScanContextDatabase", "SearchResult", "shift_distances"]

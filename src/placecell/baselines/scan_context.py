@@ -1,4 +1,5 @@
-"""Scan Context (Kim & Kim, IROS 2018): a training-free place descriptor with yaw-invariant matching.
+"""Scan Context (Kim & Kim, IROS 2018): a training-free place descriptor with
+yaw-invariant matching.
 
 A scan becomes a ``rings × sectors`` polar grid (default 20 × 60 over 80 m, the paper's code);
 each bin holds the highest point in it. Heights are shifted so that they are non-negative, as in
@@ -34,7 +35,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from placecell.report import track
+from placecell.console import track
 
 RingKeyKind = Literal["mean", "occupancy"]
 
@@ -59,12 +60,20 @@ class SearchResult(NamedTuple):
 class ScanContext:
     """The descriptor and its distance; parameters default to the paper's released code."""
 
-    def __init__(self, rings: int = 20, sectors: int = 60, max_range: float = 80.0,
-                 candidates: int = 10, lidar_height: float | None = 2.0,
-                 key: RingKeyKind = "mean") -> None:
+    def __init__(
+        self,
+        rings: int = 20,
+        sectors: int = 60,
+        max_range: float = 80.0,
+        candidates: int = 10,
+        lidar_height: float | None = 2.0,
+        key: RingKeyKind = "mean",
+    ) -> None:
         if rings < 1 or sectors < 1 or candidates < 1 or not max_range > 0:
-            raise ValueError(f"ScanContext needs rings, sectors, candidates >= 1 and max_range > 0; got "
-                             f"rings={rings}, sectors={sectors}, candidates={candidates}, max_range={max_range}")
+            raise ValueError(
+                f"ScanContext needs rings, sectors, candidates >= 1 and max_range > 0; got "
+                f"rings={rings}, sectors={sectors}, candidates={candidates}, max_range={max_range}"
+            )
         if key not in ("mean", "occupancy"):
             raise ValueError(f"ring key must be 'mean' or 'occupancy', got {key!r}")
         self.rings, self.sectors, self.max_range = rings, sectors, float(max_range)
@@ -81,15 +90,19 @@ class ScanContext:
             raise ValueError(f"points must be an (N, >=3) array of x, y, z, got shape {pts.shape}")
         xyz = pts[:, :3].astype(np.float64)
         if not np.isfinite(xyz).all():
-            raise ValueError("points hold NaN or inf; load scans through placecell.data, which rejects "
-                             "damaged scans, or drop them with points[np.isfinite(points).all(1)]")
+            raise ValueError(
+                "points hold NaN or inf; load scans through placecell.data, which rejects "
+                "damaged scans, or drop them with points[np.isfinite(points).all(1)]"
+            )
         r = np.hypot(xyz[:, 0], xyz[:, 1])
         xyz, r = xyz[r < self.max_range], r[r < self.max_range]
         out = np.zeros(self.rings * self.sectors, dtype=np.float64)
         if len(r):
             ring = np.minimum((r * (self.rings / self.max_range)).astype(np.int64), self.rings - 1)
             theta = np.mod(np.arctan2(xyz[:, 1], xyz[:, 0]), 2.0 * np.pi)
-            sector = np.minimum((theta * (self.sectors / (2.0 * np.pi))).astype(np.int64), self.sectors - 1)
+            sector = np.minimum(
+                (theta * (self.sectors / (2.0 * np.pi))).astype(np.int64), self.sectors - 1
+            )
             offset = self.lidar_height if self.lidar_height is not None else -xyz[:, 2].min()
             # out starts at 0: the max is the bin's highest point, clipped at 0, and 0 where empty
             np.maximum.at(out, ring * self.sectors + sector, xyz[:, 2] + offset)
@@ -101,9 +114,12 @@ class ScanContext:
         return np.stack(descs) if descs else np.zeros((0, *self.shape), dtype=np.float32)
 
     def ring_key(self, desc: np.ndarray) -> np.ndarray:
-        """(..., rings, sectors) → (..., rings) rotation-invariant key: mean or occupancy per ring."""
+        """(..., rings, sectors) → (..., rings) rotation-invariant key:
+        mean or occupancy per ring."""
         d = np.asarray(desc, dtype=np.float32)
-        return (d > 0).mean(axis=-1, dtype=np.float32) if self.key == "occupancy" else d.mean(axis=-1)
+        return (
+            (d > 0).mean(axis=-1, dtype=np.float32) if self.key == "occupancy" else d.mean(axis=-1)
+        )
 
     def distance(self, a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
         """Column-shift distance in [0, 1] and the best shift (``np.roll(b, shift, 1)`` ≈ ``a``)."""
@@ -114,15 +130,18 @@ class ScanContext:
         return float(per_shift[best]), best
 
     def yaw(self, shift: int | np.ndarray) -> float | np.ndarray:
-        """A shift as the rotation (radians, in (−π, π]) of the query scene about z relative to the match."""
+        """A shift as the rotation (radians, in (−π, π]) of the query scene about z
+        relative to the match."""
         angle = np.asarray(shift) * (2.0 * np.pi / self.sectors)
         wrapped = np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
         return float(wrapped) if wrapped.ndim == 0 else wrapped
 
     def _check(self, descs: np.ndarray, what: str) -> None:
         if descs.ndim != 3 or descs.shape[1:] != self.shape:
-            raise ValueError(f"{what}: expected Scan Context descriptors of shape (..., {self.rings}, "
-                             f"{self.sectors}), got {descs.shape[1:] if descs.ndim == 3 else descs.shape}")
+            raise ValueError(
+                f"{what}: expected Scan Context descriptors of shape (..., {self.rings}, "
+                f"{self.sectors}), got {descs.shape[1:] if descs.ndim == 3 else descs.shape}"
+            )
 
 
 def _unit_columns(desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,13 +167,16 @@ def shift_distances(queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     # sum_j a[j] · b[(j − k) mod S] for every k  ⇔  irfft(rfft(a) · conj(rfft(b)))
     spec = np.einsum("qrf,qcrf->qcf", np.fft.rfft(qu, axis=-1), np.conj(np.fft.rfft(cu, axis=-1)))
     sims = np.fft.irfft(spec, n=s, axis=-1)
-    both = np.fft.rfft(qv.astype(np.float64), axis=-1)[:, None] * np.conj(np.fft.rfft(cv.astype(np.float64), axis=-1))
+    both = np.fft.rfft(qv.astype(np.float64), axis=-1)[:, None] * np.conj(
+        np.fft.rfft(cv.astype(np.float64), axis=-1)
+    )
     shared = np.rint(np.fft.irfft(both, n=s, axis=-1))  # integer counts of shared non-empty columns
     return 1.0 - np.divide(sims, shared, out=np.zeros_like(sims), where=shared > 0)
 
 
 class ScanContextDatabase:
-    """Scan Context descriptors of a database, searched ring-key first, then by column-shift distance."""
+    """Scan Context descriptors of a database, searched ring-key first,
+    then by column-shift distance."""
 
     def __init__(self, descs: np.ndarray, sc: ScanContext | None = None) -> None:
         import faiss
@@ -175,7 +197,8 @@ class ScanContextDatabase:
         return SearchResult(res.distances[0], res.rows[0], res.shifts[0])
 
     def search_many(self, query_descs: np.ndarray, k: int = 1) -> SearchResult:
-        """Best ``k`` rows (ranked by column-shift distance) for each of Q descriptors → (Q, k) arrays.
+        """Best ``k`` rows (ranked by column-shift distance) for each of Q
+        descriptors → (Q, k) arrays.
 
         ``max(candidates, k)`` rows per query come from the ring-key search; ``k`` is capped at the
         database size.

@@ -9,20 +9,36 @@ import importlib
 import sys
 
 from placecell.cli.app import app
-from placecell.data.record import DataError
+from placecell.errors import PlacecellError
 
-COMMAND_MODULES = ["simulate", "stats", "train", "dump_config", "evaluate", "index", "localize", "bench", "bench_compare", "bench_holdout", "bench_cells", "bench_oxford", "demo"]
+COMMAND_MODULES = [
+    "simulate",
+    "stats",
+    "train",
+    "dump_config",
+    "configs",
+    "evaluate",
+    "index",
+    "localize",
+    "bench",
+    "bench_compare",
+    "bench_holdout",
+    "bench_cells",
+    "bench_oxford",
+    "demo",
+]
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"placecell.cli.{_name}")
 
 
 def main() -> None:
-    """Entry point of the ``placecell`` console script: data errors become one clear line, exit 2."""
+    """Entry point of the ``placecell`` console script:
+    placecell errors become one clear line, exit 2."""
     try:
         app()
-    except DataError as exc:
-        from placecell.report import err_console
+    except PlacecellError as exc:
+        from placecell.console import err_console
 
         err_console.print(f"[red]error:[/red] {exc}")
         sys.exit(2)

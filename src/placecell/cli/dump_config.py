@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import typer
 
 from placecell.cli.app import app
@@ -12,13 +10,15 @@ from placecell.cli.app import app
 @app.command(
     name="dump-config",
     epilog="Examples:  placecell dump-config  (every key with the paper's defaults)  |  "
-    "placecell dump-config --config configs/lite.yaml train.epochs=3 > my.yaml",
+    "placecell dump-config --config lite train.epochs=3 > my.yaml",
 )
 def dump_config(
     overrides: list[str] | None = typer.Argument(
         None, metavar="[KEY.SUB=VALUE]...", help="Config overrides, values as YAML: train.epochs=3."
     ),
-    config: Path | None = typer.Option(None, "--config", "-c", help="YAML config to start from; default: the paper's."),
+    config: str | None = typer.Option(
+        None, "--config", "-c", help="Preset name or YAML file to start from; default: the paper's."
+    ),
 ) -> None:
     """Check a config and print it resolved: every key, defaults filled in, overrides applied."""
     from placecell.config import dump, load_config

@@ -12,13 +12,20 @@ from placecell.cli.app import app
 @app.command(
     epilog="Examples:  placecell localize --index indexes/small --checkpoint runs/latest "
     "worlds/small/nuscenes/samples/LIDAR_TOP/x.pcd.bin  |  "
-    "placecell localize --index indexes/small --checkpoint runs/latest scan.bin --map boston-seaport --k 10 --json"
+    "placecell localize --index indexes/small --checkpoint runs/latest scan.bin --map "
+    "boston-seaport --k 10 --json"
 )
 def localize(
     scan_file: Path = typer.Argument(..., help="A scan (.pcd.bin, .bin, .npy, .pcd or .ply)."),
-    index_dir: Path = typer.Option(..., "--index", help="Index folder written by `placecell index`."),
-    checkpoint: Path = typer.Option(..., "--checkpoint", help="The checkpoint the index was built with."),
-    map_name: str | None = typer.Option(None, "--map", help="Search this map only; default: every map."),
+    index_dir: Path = typer.Option(
+        ..., "--index", help="Index folder written by `placecell index`."
+    ),
+    checkpoint: Path = typer.Option(
+        ..., "--checkpoint", help="The checkpoint the index was built with."
+    ),
+    map_name: str | None = typer.Option(
+        None, "--map", help="Search this map only; default: every map."
+    ),
     k: int = typer.Option(5, "--k", min=1, help="How many places to return."),
     device: str = typer.Option("cpu", help="Torch device (cpu, cuda)."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON object instead of a table."),
@@ -27,37 +34,67 @@ def localize(
     import json
     import time
 
+    from placecell.console import print_table
     from placecell.data.points import format_for_path, load_points
-    from placecell.embed import embed_scan
-    from placecell.evaluate import EmbedSettings
-    from placecell.index import PlaceIndex, model_checksum
-    from placecell.report import print_table
-    from placecell.training.checkpoint import load_trained
+    from placecell.evaluation.embed import embed_scan
+    from placecell.evaluation.index import PlaceIndex, model_checksum
+    from placecell.evaluation.retrieval import EmbedSettings
+    from placecell.models.trained import load_trained
 
     trained = load_trained(checkpoint, device)
-    index = PlaceIndex.load(index_dir, expect_model_checksum=model_checksum(trained.model),
-                            expect_cell_size=trained.config.data.cell_size)
+    index = PlaceIndex.load(
+        index_dir,
+        expect_model_checksum=model_checksum(trained.model),
+        expect_cell_size=trained.config.data.cell_size,
+    )
     if map_name is not None and map_name not in index.maps:
-        raise typer.BadParameter(f"map {map_name!r} is not in {index_dir}; it has {', '.join(index.maps)}")
+        raise typer.BadParameter(
+            f"map {map_name!r} is not in {index_dir}; it has {', '.join(index.maps)}"
+        )
     points = load_points(scan_file, format_for_path(scan_file))
     t0 = time.perf_counter()
     e = EmbedSettings.from_config(trained.config)
-    emb = embed_scan(trained.model, points, scan_file.name, decimation=e.decimation, seed=e.seed,
-                     num_points=e.num_points, device=device)
+    emb = embed_scan(
+        trained.model,
+        points,
+        scan_file.name,
+        decimation=e.decimation,
+        seed=e.seed,
+        num_points=e.num_points,
+        device=device,
+    )
     t1 = time.perf_counter()
     scores, rows = index.search(map_name, emb, k) if map_name else index.search_all(emb, k)
     t2 = time.perf_counter()
     keep = rows[0] >= 0
     rows, scores = rows[0][keep], scores[0][keep]
     meta = index.meta
-    hits = [{"rank": i + 1, "token": meta.token[r], "map": meta.map[r], "x": float(meta.x[r]), "y": float(meta.y[r]),
-             "yaw": float(meta.yaw[r]), "cell_x": float(c[0]), "cell_y": float(c[1]), "class_id": int(meta.class_id[r]),
-             "score": float(s)} for i, (r, s, c) in enumerate(zip(rows, scores, meta.cell_xy(rows)))]
+    hits = [
+        {
+            "rank": i + 1,
+            "token": meta.token[r],
+            "map": meta.map[r],
+            "x": float(meta.x[r]),
+            "y": float(meta.y[r]),
+            "yaw": float(meta.yaw[r]),
+            "cell_x": float(c[0]),
+            "cell_y": float(c[1]),
+            "class_id": int(meta.class_id[r]),
+            "score": float(s),
+        }
+        for i, (r, s, c) in enumerate(zip(rows, scores, meta.cell_xy(rows)))
+    ]
     timing = {"embed_ms": (t1 - t0) * 1e3, "search_ms": (t2 - t1) * 1e3}
     if json_out:
-        typer.echo(json.dumps({"scan": str(scan_file), "index": str(index_dir), "results": hits, **timing}))
+        typer.echo(
+            json.dumps({"scan": str(scan_file), "index": str(index_dir), "results": hits, **timing})
+        )
         return
     columns = ["rank", "map", "x", "y", "yaw", "cell_x", "cell_y", "score", "token"]
-    print_table(f"{scan_file.name}: top {len(hits)} places", columns, [[h[c] for c in columns] for h in hits],
-                caption=f"score: {index.schema['score']}; embed {timing['embed_ms']:.1f} ms, "
-                f"search {timing['search_ms']:.2f} ms")
+    print_table(
+        f"{scan_file.name}: top {len(hits)} places",
+        columns,
+        [[h[c] for c in columns] for h in hits],
+        caption=f"score: {index.schema['score']}; embed {timing['embed_ms']:.1f} ms, "
+        f"search {timing['search_ms']:.2f} ms",
+    )

@@ -4,7 +4,8 @@ from enum import Enum
 
 
 class SplitUnit(str, Enum):
-    """How the paper protocol cuts train from validation: per keyframe (the paper's counts) or per scene."""
+    """How the paper protocol cuts train from validation:
+    per keyframe (the paper's counts) or per scene."""
 
     keyframe = "keyframe"
     scene = "scene"

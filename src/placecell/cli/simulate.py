@@ -20,26 +20,39 @@ EPILOG = (
 def simulate(
     profile: str = typer.Option("small", "--profile", "-p", help="tiny | small | bench | full"),
     seed: int = typer.Option(0, "--seed", "-s", help="same seed, same bytes"),
-    out: Path = typer.Option(..., "--out", "-o", help="dataroot to write (empty, new, or a world "
-                             "written before with the same settings)"),
-    sweeps: bool = typer.Option(False, "--sweeps", help="also write the 20 Hz sweeps between "
-                                "keyframes (10x the ray casting and disk)"),
-    workers: int = typer.Option(0, "--workers", "-j", help="processes rendering logs (0: one per CPU, "
-                                "one for tiny jobs)"),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        "-o",
+        help="dataroot to write (empty, new, or a world written before with the same settings)",
+    ),
+    sweeps: bool = typer.Option(
+        False,
+        "--sweeps",
+        help="also write the 20 Hz sweeps between keyframes (10x the ray casting and disk)",
+    ),
+    workers: int = typer.Option(
+        0, "--workers", "-j", help="processes rendering logs (0: one per CPU, one for tiny jobs)"
+    ),
 ) -> None:
     """Simulate four nuScenes maps (Boston Seaport, One North, Queenstown, Holland Village) with
     drives over months, an HDL-32E LiDAR and the v1.0-trainval / v1.0-test tables."""
-    from placecell.report import info
+    from placecell.console import info
     from placecell.sim.profiles import PROFILES
     from placecell.sim.simulate import read_marker
     from placecell.sim.simulate import simulate as run
 
     if profile not in PROFILES:
-        raise typer.BadParameter(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}",
-                                 param_hint="--profile")
+        raise typer.BadParameter(
+            f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}",
+            param_hint="--profile",
+        )
     root = run(profile, seed, out, sweeps=sweeps, workers=workers or None)
     marker = read_marker(root) or {}
     kf = marker.get("keyframes", {})
     total = {s: sum(c[s] for c in kf.values()) for s in ("trainval", "test")} if kf else {}
-    info(f"[green]{root}[/green]: {total.get('trainval', '?')} trainval and {total.get('test', '?')} "
-         f"test keyframes, {marker.get('bytes', 0) / 1e6:,.0f} MB of LiDAR files")
+    info(
+        f"[green]{root}[/green]: {total.get('trainval', '?')} trainval and "
+        f"{total.get('test', '?')} test keyframes, "
+        f"{marker.get('bytes', 0) / 1e6:,.0f} MB of LiDAR files"
+    )

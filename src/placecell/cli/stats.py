@@ -31,10 +31,14 @@ def stats(
     split_unit: SplitUnit = typer.Option(
         SplitUnit.keyframe, help="keyframe: the paper's counts; scene: whole scenes (leakage-free)."
     ),
-    cell_size: float = typer.Option(1.0, "--cell-size", min=1e-6, help="Grid cell size h in metres."),
+    cell_size: float = typer.Option(
+        1.0, "--cell-size", min=1e-6, help="Grid cell size h in metres."
+    ),
     holdout_map: str | None = typer.Option(None, help="Map to hold out (protocol holdout only)."),
     kind: str = typer.Option("auto", help="Dataset kind: auto, nuscenes, kitti or folder."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout instead of tables."),
+    json_out: bool = typer.Option(
+        False, "--json", help="Print one JSON object on stdout instead of tables."
+    ),
     check_scans: bool = typer.Option(
         False, "--check-scans", help="Load every scan to find NaN, empty or truncated ones."
     ),
@@ -42,13 +46,15 @@ def stats(
     """Print the paper's Table 1 (N Train, N Val, N′ Val, N Test, N′ Test, C_DB, C_q) per map."""
     import json
 
-    from placecell import stats as core
     from placecell.data import open_dataset
-    from placecell.protocols import make_split
+    from placecell.places import table1 as core
+    from placecell.places.protocols import make_split
 
     dataset = open_dataset(dataroot, kind=kind)
     try:
-        split = make_split(dataset.records, protocol.value, cell_size, split_unit.value, holdout_map)
+        split = make_split(
+            dataset.records, protocol.value, cell_size, split_unit.value, holdout_map
+        )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     scan_problems = core.check_scans(dataset) if check_scans else None
@@ -60,18 +66,24 @@ def stats(
 
 
 def show_stats(result: dict, name: str, split: Any, checked_scans: bool = False) -> None:
-    """Print Table 1, the ratios and the scan problems of a :func:`placecell.stats.compute_stats` result."""
-    from placecell import stats as core
-    from placecell.report import info, print_table
+    """Print Table 1, the ratios and the scan problems of a
+    :func:`placecell.places.table1.compute_stats` result."""
+    from placecell.console import info, print_table
+    from placecell.places import table1 as core
 
-    title = f"{name}: protocol {split.protocol}, split unit {split.split_unit}, cell {split.cell_size:g} m"
+    title = (
+        f"{name}: protocol {split.protocol}, split unit {split.split_unit}, "
+        f"cell {split.cell_size:g} m"
+    )
     columns, rows = core.table1_rows(result)
     print_table(title, columns, rows, caption=f"C = {result['classes_total']:,} classes in all")
     info(split.description)
     columns, rows = core.ratio_rows(result)
     print_table("Ratios", columns, rows)
     kinds, files = core.problem_rows(result)
-    checked = "listing and loading" if checked_scans else "listing only; --check-scans loads every scan"
+    checked = (
+        "listing and loading" if checked_scans else "listing only; --check-scans loads every scan"
+    )
     if kinds:
         print_table(f"Scan problems ({checked})", ["problem", "scans"], kinds)
         print_table("First problem files", ["problem", "file"], files)

@@ -19,8 +19,8 @@ import math
 from pathlib import Path
 
 from placecell.data import points
-from placecell.data.dataset import Dataset, check_files
-from placecell.data.record import DataError, ScanError, ScanRecord
+from placecell.data.base import Dataset, ScanRecord, check_files
+from placecell.errors import DataError, ScanError
 
 COLUMNS = ("file", "timestamp", "x", "y", "z", "yaw", "map")
 _TIME = ("timestamp", "timestamp_s", "timestamp_us")
@@ -46,7 +46,11 @@ def pose_csv(root: Path) -> Path:
         return named[0]
     if len(files) == 1:
         return files[0]
-    what = "no CSV file" if not files else f"{len(files)} CSV files ({', '.join(p.name for p in files)})"
+    what = (
+        "no CSV file"
+        if not files
+        else f"{len(files)} CSV files ({', '.join(p.name for p in files)})"
+    )
     raise DataError(root, f"{what} and no poses.csv", "name the pose table poses.csv. " + _HINT)
 
 
@@ -85,10 +89,17 @@ def read(root: Path, *, min_points: int = points.MIN_POINTS) -> Dataset:
     header = [h.strip().lower() for h in rows[0]]
     unknown = [h for h in header if h not in COLUMNS + _TIME[1:]]
     time_cols = [h for h in header if h in _TIME]
-    missing = [c for c in ("file", "x", "y") if c not in header] + ([] if time_cols else ["timestamp"])
+    missing = [c for c in ("file", "x", "y") if c not in header] + (
+        [] if time_cols else ["timestamp"]
+    )
     if unknown or missing or len(time_cols) > 1 or len(set(header)) < len(header):
-        problem = (f"unknown column(s) {unknown}" if unknown else f"missing column(s) {missing}" if missing
-                   else "a column appears twice")
+        problem = (
+            f"unknown column(s) {unknown}"
+            if unknown
+            else f"missing column(s) {missing}"
+            if missing
+            else "a column appears twice"
+        )
         raise DataError(csv_path, f"line 1: {problem} in header {rows[0]}", _HINT)
     col = {h: i for i, h in enumerate(header)}
     tcol = time_cols[0]
@@ -97,34 +108,63 @@ def read(root: Path, *, min_points: int = points.MIN_POINTS) -> Dataset:
         if not any(cell.strip() for cell in row):
             continue
         if len(row) != len(header):
-            raise DataError(csv_path, f"line {line}: {len(row)} fields, the header has {len(header)}", _HINT)
+            raise DataError(
+                csv_path, f"line {line}: {len(row)} fields, the header has {len(header)}", _HINT
+            )
         name = row[col["file"]].strip()
         if not name:
             raise DataError(csv_path, f"line {line}: empty file name", _HINT)
         if name in seen:
-            raise DataError(csv_path, f"line {line}: {name} is listed twice (first on line {seen[name]})",
-                            "keep one row per scan")
+            raise DataError(
+                csv_path,
+                f"line {line}: {name} is listed twice (first on line {seen[name]})",
+                "keep one row per scan",
+            )
         seen[name] = line
         path = Path(name) if Path(name).is_absolute() else root / name
         try:
             fmt = points.format_for_path(path)
         except ScanError as exc:
             raise DataError(csv_path, f"line {line}: {exc.problem}", exc.hint) from None
-        vals = {c: _number(csv_path, line, c, row[col[c]]) for c in ("x", "y", "z", "yaw", tcol) if c in col}
+        vals = {
+            c: _number(csv_path, line, c, row[col[c]])
+            for c in ("x", "y", "z", "yaw", tcol)
+            if c in col
+        }
         map_name = row[col["map"]].strip() if "map" in col else ""
         parsed.append((name, path, fmt, vals, map_name or default_map))
     if not parsed:
         raise DataError(csv_path, "the CSV lists no scans", _HINT)
     unit = timestamp_unit(tcol, [p[3][tcol] for p in parsed])
     scale = 1e6 if unit == "s" else 1.0
-    records = [ScanRecord(
-        token=name, map_name=m, scene=m, timestamp=int(round(v[tcol] * scale)), x=v["x"], y=v["y"],
-        yaw=v.get("yaw", 0.0), path=path, log=m, split="all", fmt=fmt,
-        translation=(v["x"], v["y"], v.get("z", 0.0)),
-        rotation=(math.cos(v.get("yaw", 0.0) / 2), 0.0, 0.0, math.sin(v.get("yaw", 0.0) / 2)))
-        for name, path, fmt, v, m in parsed]
+    records = [
+        ScanRecord(
+            token=name,
+            map_name=m,
+            scene=m,
+            timestamp=int(round(v[tcol] * scale)),
+            x=v["x"],
+            y=v["y"],
+            yaw=v.get("yaw", 0.0),
+            path=path,
+            log=m,
+            split="all",
+            fmt=fmt,
+            translation=(v["x"], v["y"], v.get("z", 0.0)),
+            rotation=(math.cos(v.get("yaw", 0.0) / 2), 0.0, 0.0, math.sin(v.get("yaw", 0.0) / 2)),
+        )
+        for name, path, fmt, v, m in parsed
+    ]
     records.sort(key=lambda r: (r.map_name, r.timestamp, r.token))
-    note = f"{csv_path.name}: column '{tcol}' read as {'seconds' if unit == 's' else 'microseconds'}"
-    return Dataset(name=default_map, root=root, records=records,
-                   problems=check_files(records, min_points), kind="folder", notes=[note],
-                   min_points=min_points)
+    note = (
+        f"{csv_path.name}: column '{tcol}' read as {'seconds' if unit == 's' else 'microseconds'}"
+    )
+    return Dataset(
+        name=default_map,
+        root=root,
+        records=records,
+        problems=check_files(records, min_points),
+        kind="folder",
+        notes=[note],
+        min_points=min_points,
+    )

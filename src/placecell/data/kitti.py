@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from placecell.data import points
-from placecell.data.dataset import Dataset, check_files
-from placecell.data.record import DataError, ScanRecord
+from placecell.data.base import Dataset, ScanRecord, check_files
+from placecell.errors import DataError
 
 _CALIB_HINT = "download data_odometry_calib.zip and extract it over the dataset folder"
 
@@ -51,7 +51,9 @@ def _rows(path: Path, width: int, hint: str) -> np.ndarray:
         except ValueError:
             vals = []
         if len(vals) != width:
-            raise DataError(path, f"line {i}: expected {width} numbers, found {line.strip()[:60]!r}", hint)
+            raise DataError(
+                path, f"line {i}: expected {width} numbers, found {line.strip()[:60]!r}", hint
+            )
         out.append(vals)
     return np.asarray(out, dtype=np.float64).reshape(-1, width)
 
@@ -105,37 +107,67 @@ def lidar_poses(cam_poses: np.ndarray, tr: np.ndarray) -> np.ndarray:
 def read_sequence(root: Path, seq: Path) -> tuple[list[ScanRecord], str | None]:
     """Records of one sequence, or none and a note when it has no ground-truth poses."""
     name = seq.name
-    pose_file = next((p for p in (root / "poses" / f"{name}.txt", seq / "poses.txt") if p.is_file()), None)
+    pose_file = next(
+        (p for p in (root / "poses" / f"{name}.txt", seq / "poses.txt") if p.is_file()), None
+    )
     if pose_file is None:
-        return [], f"sequence {name}: no poses/{name}.txt, skipped (KITTI has ground truth for 00–10 only)"
+        return (
+            [],
+            f"sequence {name}: no poses/{name}.txt, "
+            "skipped (KITTI has ground truth for 00–10 only)",
+        )
     hint = f"{pose_file} comes from data_odometry_poses.zip: re-extract it"
-    poses = lidar_poses(_rows(pose_file, 12, hint).reshape(-1, 3, 4), velo_to_cam(seq / "calib.txt"))
+    poses = lidar_poses(
+        _rows(pose_file, 12, hint).reshape(-1, 3, 4), velo_to_cam(seq / "calib.txt")
+    )
     times = _rows(seq / "times.txt", 1, _CALIB_HINT)[:, 0]
     if len(times) != len(poses):
-        raise DataError(seq / "times.txt", f"{len(times)} timestamps but {len(poses)} poses in {pose_file}",
-                        "the two files come from different sequences: " + _CALIB_HINT)
+        raise DataError(
+            seq / "times.txt",
+            f"{len(times)} timestamps but {len(poses)} poses in {pose_file}",
+            "the two files come from different sequences: " + _CALIB_HINT,
+        )
     records = []
     for i, (t, pose) in enumerate(zip(times, poses)):
         x, y, z = (float(v) for v in pose[:3, 3])
-        records.append(ScanRecord(
-            token=f"kitti-{name}-{i:06d}", map_name=f"kitti-{name}", scene=name,
-            timestamp=int(round(t * 1e6)), x=x, y=y, yaw=math.atan2(pose[1, 0], pose[0, 0]),
-            path=seq / "velodyne" / f"{i:06d}.bin", log=name, split="all", fmt="kitti",
-            translation=(x, y, z), rotation=quaternion(pose[:3, :3])))
+        records.append(
+            ScanRecord(
+                token=f"kitti-{name}-{i:06d}",
+                map_name=f"kitti-{name}",
+                scene=name,
+                timestamp=int(round(t * 1e6)),
+                x=x,
+                y=y,
+                yaw=math.atan2(pose[1, 0], pose[0, 0]),
+                path=seq / "velodyne" / f"{i:06d}.bin",
+                log=name,
+                split="all",
+                fmt="kitti",
+                translation=(x, y, z),
+                rotation=quaternion(pose[:3, :3]),
+            )
+        )
     n_files = sum(1 for e in os.scandir(seq / "velodyne") if e.name.endswith(".bin"))
     note = None
     if n_files > len(records):
-        note = f"sequence {name}: {n_files - len(records)} velodyne files beyond the {len(records)} poses, not listed"
+        note = (
+            f"sequence {name}: {n_files - len(records)} velodyne files beyond the "
+            f"{len(records)} poses, not listed"
+        )
     return records, note
 
 
 def read(root: Path, *, min_points: int = points.MIN_POINTS) -> Dataset:
-    """Every KITTI odometry sequence with poses; velodyne files that are missing or bad go to problems."""
+    """Every KITTI odometry sequence with poses;
+    velodyne files that are missing or bad go to problems."""
     root = Path(root)
     seqs = _sequences(root)
     if not seqs:
-        raise DataError(root / "sequences", "no sequences/NN/velodyne folders", "pass the KITTI odometry "
-                        "'dataset' folder (it holds sequences/ and poses/)")
+        raise DataError(
+            root / "sequences",
+            "no sequences/NN/velodyne folders",
+            "pass the KITTI odometry 'dataset' folder (it holds sequences/ and poses/)",
+        )
     records: list[ScanRecord] = []
     notes: list[str] = []
     for seq in seqs:
@@ -144,9 +176,18 @@ def read(root: Path, *, min_points: int = points.MIN_POINTS) -> Dataset:
         if note:
             notes.append(note)
     if not records:
-        raise DataError(root / "poses", "no sequence has ground-truth poses",
-                        "download data_odometry_poses.zip (sequences 00–10) and extract it here")
+        raise DataError(
+            root / "poses",
+            "no sequence has ground-truth poses",
+            "download data_odometry_poses.zip (sequences 00–10) and extract it here",
+        )
     records.sort(key=lambda r: (r.map_name, r.timestamp, r.token))
-    return Dataset(name=root.resolve().name, root=root, records=records,
-                   problems=check_files(records, min_points), kind="kitti", notes=notes,
-                   min_points=min_points)
+    return Dataset(
+        name=root.resolve().name,
+        root=root,
+        records=records,
+        problems=check_files(records, min_points),
+        kind="kitti",
+        notes=notes,
+        min_points=min_points,
+    )

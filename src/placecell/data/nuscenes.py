@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from placecell.data import points
-from placecell.data.dataset import Dataset, check_files
-from placecell.data.record import DataError, ScanRecord
+from placecell.data.base import Dataset, ScanRecord, check_files
+from placecell.errors import DataError
 
 CHANNEL = "LIDAR_TOP"
 TABLES = ("sensor", "calibrated_sensor", "sample_data", "ego_pose", "sample", "scene", "log")
@@ -70,34 +70,40 @@ def iter_table(folder: Path, name: str) -> Iterator[dict[str, Any]]:
         with open(path, encoding="utf-8") as f:
             text = f.read()
     except FileNotFoundError:
-        raise DataError(path, f"missing table '{name}.json'",
-                        f"a nuScenes version folder needs {', '.join(t + '.json' for t in TABLES)}: "
-                        + _REEXTRACT) from None
+        raise DataError(
+            path,
+            f"missing table '{name}.json'",
+            f"a nuScenes version folder needs {', '.join(t + '.json' for t in TABLES)}: "
+            + _REEXTRACT,
+        ) from None
     except UnicodeDecodeError:
         raise DataError(path, "not a UTF-8 JSON file", _REEXTRACT) from None
     decode, ws = json.JSONDecoder().raw_decode, _WS.match
     pos = ws(text).end()
     try:
-        if text[pos:pos + 1] != "[":
+        if text[pos : pos + 1] != "[":
             found = type(json.loads(text)).__name__  # raises for text that is not JSON at all
             raise DataError(path, f"expected a JSON list of records, found a {found}", _REEXTRACT)
         pos = ws(text, pos + 1).end()
-        if text[pos:pos + 1] != "]":
+        if text[pos : pos + 1] != "]":
             while True:
                 record, pos = decode(text, pos)
                 yield record
                 pos = ws(text, pos).end()
-                if text[pos:pos + 1] == "]":
+                if text[pos : pos + 1] == "]":
                     break
-                if text[pos:pos + 1] != ",":
+                if text[pos : pos + 1] != ",":
                     raise json.JSONDecodeError("Expecting ',' delimiter", text, pos)
                 pos = ws(text, pos + 1).end()
         end = ws(text, pos + 1).end()
         if end != len(text):
             raise json.JSONDecodeError("Extra data", text, end)
     except json.JSONDecodeError as exc:
-        raise DataError(path, f"not valid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}",
-                        "the file is damaged or was cut short: " + _REEXTRACT) from None
+        raise DataError(
+            path,
+            f"not valid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}",
+            "the file is damaged or was cut short: " + _REEXTRACT,
+        ) from None
 
 
 @contextmanager
@@ -108,12 +114,17 @@ def _fields(path: Path) -> Iterator[None]:
     except KeyError as exc:
         raise DataError(path, f"a record lacks the field {exc.args[0]!r}", _REEXTRACT) from None
     except (TypeError, AttributeError, ValueError):
-        raise DataError(path, "records are not JSON objects with the nuScenes fields", _REEXTRACT) from None
+        raise DataError(
+            path, "records are not JSON objects with the nuScenes fields", _REEXTRACT
+        ) from None
 
 
 def _dangling(folder: Path, table: str, token: str, ref: str, target: str) -> DataError:
-    return DataError(folder / f"{table}.json", f"record {token} references {ref} that is not in {target}.json",
-                     "the tables come from different versions or are damaged: " + _REEXTRACT)
+    return DataError(
+        folder / f"{table}.json",
+        f"record {token} references {ref} that is not in {target}.json",
+        "the tables come from different versions or are damaged: " + _REEXTRACT,
+    )
 
 
 def read_version(root: Path, version: str) -> list[ScanRecord]:
@@ -122,13 +133,23 @@ def read_version(root: Path, version: str) -> list[ScanRecord]:
     with _fields(folder / "sensor.json"):
         lidar = {s["token"] for s in iter_table(folder, "sensor") if s["channel"] == CHANNEL}
     if not lidar:
-        raise DataError(folder / "sensor.json", f"no sensor with channel {CHANNEL}",
-                        "this reader needs the nuScenes top LiDAR: " + _REEXTRACT)
+        raise DataError(
+            folder / "sensor.json",
+            f"no sensor with channel {CHANNEL}",
+            "this reader needs the nuScenes top LiDAR: " + _REEXTRACT,
+        )
     with _fields(folder / "calibrated_sensor.json"):
-        calib = {c["token"] for c in iter_table(folder, "calibrated_sensor") if c["sensor_token"] in lidar}
+        calib = {
+            c["token"]
+            for c in iter_table(folder, "calibrated_sensor")
+            if c["sensor_token"] in lidar
+        }
     with _fields(folder / "sample_data.json"):
-        keyframes = [sd for sd in iter_table(folder, "sample_data")
-                     if sd["is_key_frame"] and sd["calibrated_sensor_token"] in calib]
+        keyframes = [
+            sd
+            for sd in iter_table(folder, "sample_data")
+            if sd["is_key_frame"] and sd["calibrated_sensor_token"] in calib
+        ]
         needed = {sd["ego_pose_token"] for sd in keyframes}
     with _fields(folder / "ego_pose.json"):
         poses = {e["token"]: e for e in iter_table(folder, "ego_pose") if e["token"] in needed}
@@ -137,7 +158,10 @@ def read_version(root: Path, version: str) -> list[ScanRecord]:
     with _fields(folder / "scene.json"):
         scenes = {s["token"]: (s["name"], s["log_token"]) for s in iter_table(folder, "scene")}
     with _fields(folder / "log.json"):
-        logs = {g["token"]: (g["location"], g.get("logfile") or g["token"]) for g in iter_table(folder, "log")}
+        logs = {
+            g["token"]: (g["location"], g.get("logfile") or g["token"])
+            for g in iter_table(folder, "log")
+        }
     split = split_of(version)
     records = []
     with _fields(folder / "sample_data.json"):
@@ -145,28 +169,48 @@ def read_version(root: Path, version: str) -> list[ScanRecord]:
             token = sd["token"]
             pose = poses.get(sd["ego_pose_token"])
             if pose is None:
-                raise _dangling(folder, "sample_data", token, f"ego_pose {sd['ego_pose_token']}", "ego_pose")
+                raise _dangling(
+                    folder, "sample_data", token, f"ego_pose {sd['ego_pose_token']}", "ego_pose"
+                )
             scene_token = sample_scene.get(sd["sample_token"])
             if scene_token is None:
-                raise _dangling(folder, "sample_data", token, f"sample {sd['sample_token']}", "sample")
+                raise _dangling(
+                    folder, "sample_data", token, f"sample {sd['sample_token']}", "sample"
+                )
             scene = scenes.get(scene_token)
             if scene is None:
-                raise _dangling(folder, "sample", sd["sample_token"], f"scene {scene_token}", "scene")
+                raise _dangling(
+                    folder, "sample", sd["sample_token"], f"scene {scene_token}", "scene"
+                )
             log = logs.get(scene[1])
             if log is None:
                 raise _dangling(folder, "scene", scene_token, f"log {scene[1]}", "log")
             t, q = pose["translation"], pose["rotation"]
-            records.append(ScanRecord(
-                token=token, map_name=log[0], scene=scene[0], timestamp=int(sd["timestamp"]),
-                x=float(t[0]), y=float(t[1]), yaw=yaw_of(q), path=root / sd["filename"], log=log[1],
-                split=split, fmt="nuscenes", translation=(float(t[0]), float(t[1]), float(t[2])),
-                rotation=(float(q[0]), float(q[1]), float(q[2]), float(q[3]))))
+            records.append(
+                ScanRecord(
+                    token=token,
+                    map_name=log[0],
+                    scene=scene[0],
+                    timestamp=int(sd["timestamp"]),
+                    x=float(t[0]),
+                    y=float(t[1]),
+                    yaw=yaw_of(q),
+                    path=root / sd["filename"],
+                    log=log[1],
+                    split=split,
+                    fmt="nuscenes",
+                    translation=(float(t[0]), float(t[1]), float(t[2])),
+                    rotation=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                )
+            )
     return records
 
 
-def read(root: Path, versions: Sequence[str] | None = None, *,
-         min_points: int = points.MIN_POINTS) -> Dataset:
-    """All LIDAR_TOP keyframes of ``versions`` (default: every version folder), sorted by (map, time)."""
+def read(
+    root: Path, versions: Sequence[str] | None = None, *, min_points: int = points.MIN_POINTS
+) -> Dataset:
+    """All LIDAR_TOP keyframes of ``versions`` (default: every version folder), sorted by
+    (map, time)."""
     root = Path(root)
     available = version_folders(root)
     if isinstance(versions, str):
@@ -174,12 +218,19 @@ def read(root: Path, versions: Sequence[str] | None = None, *,
     if versions is None:
         versions = available
         if not versions:
-            raise DataError(root, "no nuScenes version folder here (a subfolder holding sample_data.json)",
-                            "pass the dataroot that holds v1.0-trainval/ (or v1.0-mini/, v1.0-test/) and samples/")
+            raise DataError(
+                root,
+                "no nuScenes version folder here (a subfolder holding sample_data.json)",
+                "pass the dataroot that holds v1.0-trainval/ (or v1.0-mini/, v1.0-test/) "
+                "and samples/",
+            )
     for v in versions:
         if not (root / v).is_dir():
-            raise DataError(root / v, "version folder does not exist",
-                            f"version folders here: {', '.join(available) or 'none'}")
+            raise DataError(
+                root / v,
+                "version folder does not exist",
+                f"version folders here: {', '.join(available) or 'none'}",
+            )
     records: list[ScanRecord] = []
     notes: list[str] = []
     seen: set[str] = set()
@@ -187,11 +238,19 @@ def read(root: Path, versions: Sequence[str] | None = None, *,
         fresh = read_version(root, v)
         kept = [r for r in fresh if r.token not in seen]
         if len(kept) < len(fresh):
-            notes.append(f"{v}: {len(fresh) - len(kept)} keyframes already listed from an earlier version "
-                         "folder (e.g. v1.0-mini inside v1.0-trainval), listed once")
+            notes.append(
+                f"{v}: {len(fresh) - len(kept)} keyframes already listed from an earlier version "
+                "folder (e.g. v1.0-mini inside v1.0-trainval), listed once"
+            )
         seen.update(r.token for r in kept)
         records.extend(kept)
     records.sort(key=lambda r: (r.map_name, r.timestamp, r.token))
-    return Dataset(name=root.resolve().name, root=root, records=records,
-                   problems=check_files(records, min_points), kind="nuscenes", notes=notes,
-                   min_points=min_points)
+    return Dataset(
+        name=root.resolve().name,
+        root=root,
+        records=records,
+        problems=check_files(records, min_points),
+        kind="nuscenes",
+        notes=notes,
+        min_points=min_points,
+    )

@@ -1,4 +1,5 @@
-"""Models: PointNet++ or range-image encoder, decoders and the place model built from a :class:`ModelConfig`.
+"""Models: PointNet++ or range-image encoder,
+decoders and the place model built from a :class:`ModelConfig`.
 
 Example::
 
@@ -15,8 +16,8 @@ from __future__ import annotations
 
 import torch
 
-from placecell.models.config import PRESETS, ModelConfig, RangeImageConfig, SetAbstractionConfig
-from placecell.models.heads import LinearHead, NormalizedHead
+from placecell.config.model import PRESETS, ModelConfig, RangeImageConfig, SetAbstractionConfig
+from placecell.models.decoders import LinearHead, NormalizedHead
 from placecell.models.place_model import PlaceModel
 from placecell.models.pointnet2 import PointNet2Encoder
 from placecell.models.range_image import RangeImageEncoder
@@ -43,7 +44,9 @@ def build_model(cfg: ModelConfig, num_classes: int | None, seed: int | None = No
     With ``seed`` the weights are reproducible and the global torch RNG is left untouched.
     """
     if num_classes is not None and num_classes < 1:
-        raise ValueError(f"num_classes must be >= 1, got {num_classes}; the training split has no classes")
+        raise ValueError(
+            f"num_classes must be >= 1, got {num_classes}; the training split has no classes"
+        )
     cfg = cfg.resolved()
     with torch.random.fork_rng(devices=[]):
         if seed is not None:
@@ -57,15 +60,24 @@ def build_model(cfg: ModelConfig, num_classes: int | None, seed: int | None = No
 
 
 def build_encoder(cfg: ModelConfig) -> torch.nn.Module:
-    """The backbone ``cfg.encoder`` names, returning un-normalised embeddings (PlaceModel normalises)."""
+    """The backbone ``cfg.encoder`` names, returning un-normalised embeddings
+    (PlaceModel normalises)."""
     cfg = cfg.resolved()
     if cfg.encoder == "pointnet2":
         return PointNet2Encoder(cfg)
     ri = cfg.range_image
-    return RangeImageEncoder(embedding_dim=int(cfg.embedding_dim or 0), normalize=False, height=ri.rows,
-                             channels=ri.channels, feature_dim=ri.feature_dim,
-                             transformer_layers=ri.transformer_layers, heads=ri.heads, pooling=ri.pooling,
-                             clusters=ri.clusters, range_scale=ri.range_scale)
+    return RangeImageEncoder(
+        embedding_dim=int(cfg.embedding_dim or 0),
+        normalize=False,
+        height=ri.rows,
+        channels=ri.channels,
+        feature_dim=ri.feature_dim,
+        transformer_layers=ri.transformer_layers,
+        heads=ri.heads,
+        pooling=ri.pooling,
+        clusters=ri.clusters,
+        range_scale=ri.range_scale,
+    )
 
 
 def count_parameters(module: torch.nn.Module) -> int:

@@ -5,9 +5,9 @@ retrieval uses ``embed`` only, so the decoder, the bulk of the parameters (D × 
 training. A model trained by a metric-learning objective (triplet loss) has no decoder at all
 (``head=None``): its ``forward`` returns ``(emb, None)``.
 
-``spec`` is the resolved :class:`~placecell.models.config.ModelConfig` the model was built from
+``spec`` is the resolved :class:`~placecell.config.model.ModelConfig` the model was built from
 (``None`` for hand-assembled models); the data pipeline reads it to give the encoder its input
-(points or range images, :mod:`placecell.training.views`).
+(points or range images, :mod:`placecell.models.views`).
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ from torch import Tensor, nn
 class PlaceModel(nn.Module):
     """``embed(inputs) -> (B, D)`` and ``forward(inputs) -> (emb, logits | None)``."""
 
-    def __init__(self, encoder: nn.Module, head: nn.Module | None, normalize: bool = True,
-                 spec: Any = None) -> None:
+    def __init__(
+        self, encoder: nn.Module, head: nn.Module | None, normalize: bool = True, spec: Any = None
+    ) -> None:
         super().__init__()
         self.encoder = encoder
         self.head = head
@@ -34,7 +35,8 @@ class PlaceModel(nn.Module):
         return int(self.encoder.out_dim)
 
     def embed(self, inputs: Tensor) -> Tensor:
-        """Embeddings (B, D) of scans (points (B, N, C) or range images (B, 1, H, W)); unit length when ``normalize``."""
+        """Embeddings (B, D) of scans (points (B, N, C) or range images (B, 1, H, W));
+        unit length when ``normalize``."""
         emb = self.encoder(inputs)
         return F.normalize(emb, dim=-1) if self.normalize else emb
 

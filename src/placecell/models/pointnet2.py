@@ -21,7 +21,7 @@ embedding FC:  ``e = W_e · FC(f_global) + b_e``  (L2 normalisation is the model
 Example::
 
     >>> import torch
-    >>> from placecell.models.config import ModelConfig
+    >>> from placecell.config.model import ModelConfig
     >>> enc = PointNet2Encoder(ModelConfig(preset="lite").resolved())
     >>> enc(torch.randn(2, 600, 5) * 10).shape
     torch.Size([2, 256])
@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from placecell.models.config import ModelConfig, SetAbstractionConfig
+from placecell.config.model import ModelConfig, SetAbstractionConfig
 from placecell.models.pooling import bn_relu_max, bn_sign
 from placecell.models.sampling import ball_query, farthest_point_sample, index_points
 
@@ -91,7 +91,9 @@ class SetAbstraction(nn.Module):
             per_point = F.linear(feats, weight[:, 3:], bias)
             grouped = per_point.unsqueeze(1) if nidx is None else index_points(per_point, nidx)
             low = grouped.dtype  # the autocast dtype, if any
-            rows = torch.addmm(grouped.reshape(b * s * k, -1), rel.to(low), weight[:, :3].t().to(low))
+            rows = torch.addmm(
+                grouped.reshape(b * s * k, -1), rel.to(low), weight[:, :3].t().to(low)
+            )
         for norm, (w, bb) in zip(self.norms, params[1:]):
             rows = F.relu(norm(rows) if self.training else rows, inplace=True)
             rows = F.linear(rows, w, bb)
@@ -125,7 +127,9 @@ class PointNet2Encoder(nn.Module):
     def split_input(self, points: Tensor) -> tuple[Tensor, Tensor | None]:
         """xyz (B, N, 3) and the optional per-point features (B, N, 1) of a batch of scans."""
         if points.dim() != 3 or points.shape[-1] < 3:
-            raise ValueError(f"points must be (batch, num_points, channels>=3), got {tuple(points.shape)}")
+            raise ValueError(
+                f"points must be (batch, num_points, channels>=3), got {tuple(points.shape)}"
+            )
         if self.cfg.use_intensity and points.shape[-1] < 4:
             raise ValueError(
                 f"use_intensity needs column 3 (intensity), got {points.shape[-1]} channels; "

@@ -37,7 +37,13 @@ class _NormReluMax(torch.autograd.Function):
 
     @staticmethod
     def forward(
-        ctx: Any, z: Tensor, gamma_abs: Tensor, beta: Tensor, mean: Tensor, invstd: Tensor, dense: bool
+        ctx: Any,
+        z: Tensor,
+        gamma_abs: Tensor,
+        beta: Tensor,
+        mean: Tensor,
+        invstd: Tensor,
+        dense: bool,
     ) -> Tensor:
         if ctx.needs_input_grad[0]:
             zmax, idx = z.max(dim=1)  # (G, C); the arg-max rows receive the gradient
@@ -76,7 +82,8 @@ class _NormReluMax(torch.autograd.Function):
 
 
 def bn_relu_max(z: Tensor, bn: nn.BatchNorm1d, sign: Tensor) -> Tensor:
-    """``max_k ReLU(BN(s z'))`` for ``z'`` (G, K, C) made with the sign-multiplied last layer → (G, C)."""
+    """``max_k ReLU(BN(s z'))`` for ``z'`` (G, K, C) made with the sign-multiplied last
+    layer → (G, C)."""
     g, k, c = z.shape
     if bn.training:
         with torch.no_grad():

@@ -40,13 +40,21 @@ HDL32E_FOV_UP = 10.67  # degrees, ring 31
 HDL32E_FOV_DOWN = -30.67  # degrees, ring 0
 
 
-def range_image(points: np.ndarray, rows: int = HDL32E_ROWS, cols: int = HDL32E_COLS,
-                fov_up: float = HDL32E_FOV_UP, fov_down: float = HDL32E_FOV_DOWN,
-                empty: float = -1.0) -> np.ndarray:
-    """Spherical projection of (N, >=3) points (x, y, z[, intensity, ring]) → (rows, cols) float32 ranges."""
+def range_image(
+    points: np.ndarray,
+    rows: int = HDL32E_ROWS,
+    cols: int = HDL32E_COLS,
+    fov_up: float = HDL32E_FOV_UP,
+    fov_down: float = HDL32E_FOV_DOWN,
+    empty: float = -1.0,
+) -> np.ndarray:
+    """Spherical projection of (N, >=3) points (x, y, z[, intensity, ring]) →
+    (rows, cols) float32 ranges."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
-        raise ValueError(f"points must be an (N, >=3) array of x, y, z[, intensity, ring], got shape {pts.shape}")
+        raise ValueError(
+            f"points must be an (N, >=3) array of x, y, z[, intensity, ring], got shape {pts.shape}"
+        )
     xyz = pts[:, :3].astype(np.float64)
     rng = np.linalg.norm(xyz, axis=1)
     keep = np.isfinite(rng) & (rng > 0)
@@ -79,7 +87,8 @@ class GeM(nn.Module):
 
 
 class NetVLAD(nn.Module):
-    """NetVLAD (Arandjelović et al., 2016) over the last axis: (B, C, W) → (B, K · C), normalised."""
+    """NetVLAD (Arandjelović et al., 2016) over the last axis:
+    (B, C, W) → (B, K · C), normalised."""
 
     def __init__(self, dim: int, clusters: int = 16) -> None:
         super().__init__()
@@ -93,7 +102,9 @@ class NetVLAD(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = F.normalize(x, dim=1)
         soft = self.assign(x).softmax(dim=1)  # (B, K, W)
-        vlad = torch.einsum("bkw,bcw->bkc", soft, x) - soft.sum(-1)[..., None] * self.centroids[None]
+        vlad = (
+            torch.einsum("bkw,bcw->bkc", soft, x) - soft.sum(-1)[..., None] * self.centroids[None]
+        )
         return F.normalize(F.normalize(vlad, dim=2).flatten(1), dim=1)
 
 
@@ -113,14 +124,23 @@ class RangeImageEncoder(nn.Module):
     """(B, 1, height, W) range images → (B, embedding_dim) yaw-invariant place embeddings.
 
     ``channels`` sets the stride-2 blocks (each halves the height); a final ``(h, 1)`` convolution
-    collapses whatever height is left to one row of ``feature_dim`` features. ``range_scale`` divides
-    the input (metres) so that activations stay O(1).
+    collapses whatever height is left to one row of ``feature_dim`` features. ``range_scale``
+    divides the input (metres) so that activations stay O(1).
     """
 
-    def __init__(self, embedding_dim: int = 256, normalize: bool = True, height: int = HDL32E_ROWS,
-                 channels: Sequence[int] = (16, 32, 64, 128, 128), feature_dim: int = 256,
-                 transformer_layers: int = 1, heads: int = 4, pooling: Literal["gem", "netvlad"] = "gem",
-                 clusters: int = 16, range_scale: float = 80.0) -> None:
+    def __init__(
+        self,
+        embedding_dim: int = 256,
+        normalize: bool = True,
+        height: int = HDL32E_ROWS,
+        channels: Sequence[int] = (16, 32, 64, 128, 128),
+        feature_dim: int = 256,
+        transformer_layers: int = 1,
+        heads: int = 4,
+        pooling: Literal["gem", "netvlad"] = "gem",
+        clusters: int = 16,
+        range_scale: float = 80.0,
+    ) -> None:
         super().__init__()
         if pooling not in ("gem", "netvlad"):
             raise ValueError(f"pooling must be 'gem' or 'netvlad', got {pooling!r}")
@@ -131,19 +151,29 @@ class RangeImageEncoder(nn.Module):
             blocks.append(_HeightBlock(c_in, c_out))
             c_in, h = c_out, (h + 1) // 2
         self.blocks = nn.Sequential(*blocks)
-        self.collapse = nn.Sequential(nn.Conv2d(c_in, feature_dim, kernel_size=(h, 1), bias=False),
-                                      nn.BatchNorm2d(feature_dim), nn.ReLU())
-        layer = nn.TransformerEncoderLayer(feature_dim, heads, dim_feedforward=4 * feature_dim,
-                                           dropout=0.1, batch_first=True)
-        self.mixer = (nn.TransformerEncoder(layer, transformer_layers, enable_nested_tensor=False)
-                      if transformer_layers > 0 else None)
+        self.collapse = nn.Sequential(
+            nn.Conv2d(c_in, feature_dim, kernel_size=(h, 1), bias=False),
+            nn.BatchNorm2d(feature_dim),
+            nn.ReLU(),
+        )
+        layer = nn.TransformerEncoderLayer(
+            feature_dim, heads, dim_feedforward=4 * feature_dim, dropout=0.1, batch_first=True
+        )
+        self.mixer = (
+            nn.TransformerEncoder(layer, transformer_layers, enable_nested_tensor=False)
+            if transformer_layers > 0
+            else None
+        )
         self.pool: nn.Module = GeM() if pooling == "gem" else NetVLAD(feature_dim, clusters)
         pooled = feature_dim if pooling == "gem" else feature_dim * clusters
         self.embed = nn.Linear(pooled, embedding_dim)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         if images.dim() != 4 or images.shape[1] != 1 or images.shape[2] != self.height:
-            raise ValueError(f"expected range images of shape (B, 1, {self.height}, W), got {tuple(images.shape)}")
+            raise ValueError(
+                f"expected range images of shape (B, 1, {self.height}, W), "
+                f"got {tuple(images.shape)}"
+            )
         x = self.collapse(self.blocks(images / self.range_scale)).squeeze(2)  # (B, F, W)
         if self.mixer is not None:
             x = self.mixer(x.transpose(1, 2)).transpose(1, 2)

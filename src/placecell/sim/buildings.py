@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from placecell.sim.meshes import (BRICK, CONCRETE, FENCE, GLASS, METAL, PLASTER, WOOD, Mesh, box)
+from placecell.sim.meshes import BRICK, CONCRETE, FENCE, GLASS, METAL, PLASTER, WOOD, Mesh, box
 from placecell.sim.props import boxes, instances
-from placecell.sim.roads import point_at, arclength, tangents
+from placecell.sim.roads import arclength, point_at, tangents
 
 __all__ = ["Design", "STYLES", "Buildings", "PlacedBuilding"]
 
@@ -48,8 +48,16 @@ def _cornice(p: list[Part], x0: float, x1: float, y0: float, y1: float, top: flo
     p.append((x0 - 0.4, x1 + 0.4, y0 - 0.4, y1 + 0.4, top - 0.6, top, m))
 
 
-def _balconies(p: list[Part], x0: float, x1: float, floors: np.ndarray, depth: float,
-               rng: np.random.Generator, rail: int = GLASS, slab: int = CONCRETE) -> None:
+def _balconies(
+    p: list[Part],
+    x0: float,
+    x1: float,
+    floors: np.ndarray,
+    depth: float,
+    rng: np.random.Generator,
+    rail: int = GLASS,
+    slab: int = CONCRETE,
+) -> None:
     """Balcony slabs with railings on the façade, in 1-3 runs per floor."""
     runs = int(rng.integers(1, 4))
     edges = np.linspace(x0 + 1.0, x1 - 1.0, 2 * runs + 1)
@@ -67,14 +75,25 @@ def _arcade(p: list[Part], x0: float, x1: float, height: float, spacing: float, 
         p.append((x - 0.25, x + 0.25, 0.0, 0.5, 0.0, height, m))
 
 
-def _bays(p: list[Part], x0: float, x1: float, z0: float, z1: float, spacing: float, m: int) -> None:
+def _bays(
+    p: list[Part], x0: float, x1: float, z0: float, z1: float, spacing: float, m: int
+) -> None:
     """Protruding bay windows / pilasters on the façade."""
     for x in np.arange(x0 + spacing / 2, x1 - 1.0, spacing):
         p.append((x - 1.4, x + 1.4, -0.8, 0.0, z0, z1, m))
 
 
-def _block(p: list[Part], w: float, d: float, storeys: int, hs: float, m: int, rng: np.random.Generator,
-           recess: float = 0.0, roof: int = CONCRETE) -> float:
+def _block(
+    p: list[Part],
+    w: float,
+    d: float,
+    storeys: int,
+    hs: float,
+    m: int,
+    rng: np.random.Generator,
+    recess: float = 0.0,
+    roof: int = CONCRETE,
+) -> float:
     """A main volume with an optional recessed ground floor; returns the roof height."""
     top = storeys * hs
     if recess > 0:
@@ -110,8 +129,17 @@ def _podium(rng, s):
     base = _block(p, w, d, 3, 4.0, rng.choice([CONCRETE, BRICK]), rng, recess=2.5)
     tw, td, n = w * rng.uniform(0.4, 0.6), d * rng.uniform(0.4, 0.6), int(rng.integers(6, 14) * s)
     cx = rng.uniform(-(w - tw) / 2, (w - tw) / 2)
-    p.append((cx - tw / 2, cx + tw / 2, d - td - 2.0, d - 2.0, base, base + n * 3.5,
-              rng.choice([GLASS, CONCRETE, PLASTER])))
+    p.append(
+        (
+            cx - tw / 2,
+            cx + tw / 2,
+            d - td - 2.0,
+            d - 2.0,
+            base,
+            base + n * 3.5,
+            rng.choice([GLASS, CONCRETE, PLASTER]),
+        )
+    )
     _cornice(p, -w / 2, w / 2, 0.0, d, base, CONCRETE)
     return Design(p, w, d)
 
@@ -212,29 +240,39 @@ def _shophouse(rng, s):
 def _bungalow(rng, s):
     w, d = rng.uniform(11, 16), rng.uniform(11, 16)
     m = rng.choice([PLASTER, WOOD, BRICK])
-    p: list[Part] = [(-w / 2, w / 2, 2.5, d, 0.0, 6.4, m),
-                     (-w / 2 + 1, w / 2 - 1, 2.5 + 1, d - 1, 6.4, 7.6, CONCRETE),
-                     (-w / 3, w / 3, 0.0, 2.5, 2.9, 3.2, WOOD)]
+    p: list[Part] = [
+        (-w / 2, w / 2, 2.5, d, 0.0, 6.4, m),
+        (-w / 2 + 1, w / 2 - 1, 2.5 + 1, d - 1, 6.4, 7.6, CONCRETE),
+        (-w / 3, w / 3, 0.0, 2.5, 2.9, 3.2, WOOD),
+    ]
     for x in (-w / 3, w / 3):
         p.append((x - 0.15, x + 0.15, 0.0, 0.3, 0.0, 2.9, WOOD))
     return Design(p, w, d)
 
 
 STYLES: dict[str, Callable[[np.random.Generator, float], Design]] = {
-    "tower": _tower, "podium": _podium, "office": _office, "warehouse": _warehouse,
-    "brick_row": _brick_row, "lshape": _lshape, "glass_block": _glass_block, "lab": _lab,
-    "slab": _slab, "shophouse": _shophouse, "bungalow": _bungalow,
+    "tower": _tower,
+    "podium": _podium,
+    "office": _office,
+    "warehouse": _warehouse,
+    "brick_row": _brick_row,
+    "lshape": _lshape,
+    "glass_block": _glass_block,
+    "lab": _lab,
+    "slab": _slab,
+    "shophouse": _shophouse,
+    "bungalow": _bungalow,
 }
 VARIANTS_PER_STYLE = 2
 
 
 @dataclass
 class PlacedBuilding:
-    design: int           # index into Buildings.designs
-    xyz: np.ndarray       # (3,) façade centre on the ground (z = lowest ground under it)
-    yaw: float            # local x axis direction
-    born: float           # fraction of the date span at which it stands (<= 0: always)
-    gone: float           # fraction at which it is torn down (> 1: never)
+    design: int  # index into Buildings.designs
+    xyz: np.ndarray  # (3,) façade centre on the ground (z = lowest ground under it)
+    yaw: float  # local x axis direction
+    born: float  # fraction of the date span at which it stands (<= 0: always)
+    gone: float  # fraction at which it is torn down (> 1: never)
 
 
 class Buildings:
@@ -247,8 +285,10 @@ class Buildings:
         self.shared: dict[str, list[int]] = {}
         for name in lay.styles:
             if name not in self.shared:
-                self.shared[name] = [self._add(STYLES[name](rng, lay.storeys_scale))
-                                     for _ in range(VARIANTS_PER_STYLE)]
+                self.shared[name] = [
+                    self._add(STYLES[name](rng, lay.storeys_scale))
+                    for _ in range(VARIANTS_PER_STYLE)
+                ]
         mask, _ = world.keepout
         self.occupied = np.zeros_like(mask)
         self.placed: list[PlacedBuilding] = []
@@ -276,8 +316,10 @@ class Buildings:
         def world(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
             return np.column_stack([c * gx - s * gy, s * gx + c * gy]) + origin
 
-        ring = world(np.array([x0, x1, x1, x0, 0.0, 0.0, x0, x1, 0.0]),
-                     np.array([y0, y0, y1, y1, y0, y1, (y0 + y1) / 2, (y0 + y1) / 2, (y0 + y1) / 2]))
+        ring = world(
+            np.array([x0, x1, x1, x0, 0.0, 0.0, x0, x1, 0.0]),
+            np.array([y0, y0, y1, y1, y0, y1, (y0 + y1) / 2, (y0 + y1) / 2, (y0 + y1) / 2]),
+        )
         if not self.world.free(ring, self.occupied).all():
             return False, ring
         gx, gy = np.meshgrid(np.arange(x0, x1 + 0.1, 0.7), np.arange(y0, y1 + 0.1, 0.7))
@@ -302,7 +344,9 @@ class Buildings:
                         continue
                     probe = np.minimum(s + np.array([1.0, 4.0]), cum[-1])
                     t = tang[np.minimum(np.searchsorted(cum, probe), len(cum) - 1)]
-                    ahead = point_at(line, probe, cum) + np.stack([-t[:, 1], t[:, 0]], 1) * (front + 0.5)
+                    ahead = point_at(line, probe, cum) + np.stack([-t[:, 1], t[:, 0]], 1) * (
+                        front + 0.5
+                    )
                     if not self.world.free(ahead, self.occupied).all():  # taken: walk on
                         s += 4.0
                         continue
@@ -314,7 +358,8 @@ class Buildings:
                         yaw = float(np.arctan2(t[1], t[0]))
                         normal = np.array([-t[1], t[0]])
                         origin = point_at(line, np.array([mid]), cum)[0] + normal * (
-                            front + rng.uniform(*lay.setback))
+                            front + rng.uniform(*lay.setback)
+                        )
                         ok, cells = self._footprint_free(d, origin, yaw)
                         if ok and mid + d.width / 2 <= end:
                             break
@@ -323,14 +368,19 @@ class Buildings:
                         continue
                     self._occupy(cells)
                     ground = float(w.terrain.height(cells).min()) - 0.3
-                    self.placed.append(PlacedBuilding(k, np.array([*origin, ground]), yaw,
-                                                      *self._lifetime(rng)))
+                    self.placed.append(
+                        PlacedBuilding(k, np.array([*origin, ground]), yaw, *self._lifetime(rng))
+                    )
                     s += d.width + float(rng.uniform(0.0, 6.0))
 
     def _occupy(self, xy: np.ndarray) -> None:
         ij = np.floor(xy[:, ::-1]).astype(np.int64)
-        ok = (ij[:, 0] >= 0) & (ij[:, 0] < self.occupied.shape[0]) & (ij[:, 1] >= 0) & (
-            ij[:, 1] < self.occupied.shape[1])
+        ok = (
+            (ij[:, 0] >= 0)
+            & (ij[:, 0] < self.occupied.shape[0])
+            & (ij[:, 1] >= 0)
+            & (ij[:, 1] < self.occupied.shape[1])
+        )
         self.occupied[ij[ok, 0], ij[ok, 1]] = True
 
     def _lifetime(self, rng: np.random.Generator) -> tuple[float, float]:
@@ -362,8 +412,13 @@ class Buildings:
             if sel:
                 if k not in self._templates:
                     self._templates[k] = self.designs[k].mesh()
-                parts.append(instances(self._templates[k], np.array([b.xyz for b in sel]),
-                                       np.array([b.yaw for b in sel])))
+                parts.append(
+                    instances(
+                        self._templates[k],
+                        np.array([b.xyz for b in sel]),
+                        np.array([b.yaw for b in sel]),
+                    )
+                )
         for b, u in zip(self.placed, up):
             if not u:
                 parts.append(_site_fence(self.designs[b.design], b))
@@ -373,8 +428,12 @@ class Buildings:
 def _site_fence(d: Design, b: PlacedBuilding) -> Mesh:
     """A 2 m hoarding around the lot of a building that is not standing."""
     w, dp = d.width + 1.0, d.depth + 1.0
-    sides = [((0.0, -0.5), (w, 0.08)), ((0.0, dp - 0.5), (w, 0.08)),
-             ((-w / 2, dp / 2 - 0.5), (0.08, dp)), ((w / 2, dp / 2 - 0.5), (0.08, dp))]
+    sides = [
+        ((0.0, -0.5), (w, 0.08)),
+        ((0.0, dp - 0.5), (w, 0.08)),
+        ((-w / 2, dp / 2 - 0.5), (0.08, dp)),
+        ((w / 2, dp / 2 - 0.5), (0.08, dp)),
+    ]
     c, s = np.cos(b.yaw), np.sin(b.yaw)
     out = []
     for (x, y), (l, wd) in sides:

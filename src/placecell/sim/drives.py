@@ -38,14 +38,14 @@ class ScenePlan:
     """One scene: every 20 Hz sweep pose; ``key`` marks the keyframes."""
 
     index: int
-    t_us: np.ndarray      # (T,) int64 µs since the epoch
-    key: np.ndarray       # (T,) bool
-    xyz: np.ndarray       # (T,3) ego position in the map frame
-    quat: np.ndarray      # (T,4) ego rotation w, x, y, z
-    yaw: np.ndarray       # (T,)
-    speed: np.ndarray     # (T,) m/s
+    t_us: np.ndarray  # (T,) int64 µs since the epoch
+    key: np.ndarray  # (T,) bool
+    xyz: np.ndarray  # (T,3) ego position in the map frame
+    quat: np.ndarray  # (T,4) ego rotation w, x, y, z
+    yaw: np.ndarray  # (T,)
+    speed: np.ndarray  # (T,) m/s
     description: str
-    seed: int             # entropy for the scene's traffic
+    seed: int  # entropy for the scene's traffic
 
     @property
     def n_keyframes(self) -> int:
@@ -57,11 +57,11 @@ class LogPlan:
     """One log (one date): its name, version split and scenes in time order."""
 
     location: str
-    index: int            # time order within the map
-    date_index: int       # index into World.dates
+    index: int  # time order within the map
+    date_index: int  # index into World.dates
     logfile: str
     date_captured: str
-    split: str            # "trainval" or "test"
+    split: str  # "trainval" or "test"
     scenes: list[ScenePlan] = field(default_factory=list)
 
     @property
@@ -106,8 +106,15 @@ def _hops_to_familiar(net, hist: _History) -> np.ndarray:
     return np.where(np.isfinite(hops), hops, 0.0)
 
 
-def _choose_next(world, node: int, came: tuple[int, int] | None, hist: _History,
-                 hops: np.ndarray, explore: float, rng: np.random.Generator) -> tuple[int, int]:
+def _choose_next(
+    world,
+    node: int,
+    came: tuple[int, int] | None,
+    hist: _History,
+    hops: np.ndarray,
+    explore: float,
+    rng: np.random.Generator,
+) -> tuple[int, int]:
     """The next directed road at a junction: straight on, familiar, and (off the familiar
     streets) heading back towards them are preferred."""
     net, style = world.network, world.layout.drive
@@ -119,8 +126,9 @@ def _choose_next(world, node: int, came: tuple[int, int] | None, hist: _History,
         turns = np.array([net.turn_angle(came[0], came[1], r, d) for r, d in options])
         weights *= np.exp(style.straight * np.cos(turns))
     if rng.random() >= explore:
-        weights *= 1.0 + style.revisit * np.array([hist.familiarity(r, d, style.reverse, style.cap)
-                                                   for r, d in options])
+        weights *= 1.0 + style.revisit * np.array(
+            [hist.familiarity(r, d, style.reverse, style.cap) for r, d in options]
+        )
         weights *= np.exp(-style.homing * hops[[net.end_node(r, d) for r, d in options]])
     return options[int(rng.choice(len(options), p=weights / weights.sum()))]
 
@@ -146,14 +154,20 @@ def _start(world, hist: _History, rng: np.random.Generator) -> tuple[int, int]:
 
 @dataclass
 class _Path:
-    line: np.ndarray                  # (M,2) resampled every PATH_STEP
-    vmax: np.ndarray                  # (M,) speed limit per vertex
-    stops: list[tuple[int, float]]    # (vertex, dwell seconds)
+    line: np.ndarray  # (M,2) resampled every PATH_STEP
+    vmax: np.ndarray  # (M,) speed limit per vertex
+    stops: list[tuple[int, float]]  # (vertex, dwell seconds)
     legs: list[tuple[int, int, int, int]]  # (first vertex, road, direction, lane)
 
 
-def _build_path(world, length: float, hist: _History, explore: float, rng: np.random.Generator,
-                jam_factor: float) -> _Path:
+def _build_path(
+    world,
+    length: float,
+    hist: _History,
+    explore: float,
+    rng: np.random.Generator,
+    jam_factor: float,
+) -> _Path:
     """Walk the graph until ``length`` metres: lanes joined by junction connectors."""
     net, style = world.network, world.layout.drive
     road, direction = _start(world, hist, rng)
@@ -192,9 +206,10 @@ def _assemble(pieces: list[np.ndarray], meta: list, style, rng: np.random.Genera
     line = point_at(raw, s, cum)
     idx = owner[np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(owner) - 1)]
     lam = rng.uniform(40.0, 250.0, 3)
-    wander = style.lateral * (rng.normal(0.0, 0.6)
-                              + sum(0.45 * np.sin(2 * np.pi * s / l + rng.uniform(0, 2 * np.pi))
-                                    for l in lam))
+    wander = style.lateral * (
+        rng.normal(0.0, 0.6)
+        + sum(0.45 * np.sin(2 * np.pi * s / l + rng.uniform(0, 2 * np.pi)) for l in lam)
+    )
     line = offset_line(line, wander)
     heading = np.unwrap(np.arctan2(*np.gradient(line, axis=0).T[::-1]))
     curv = np.abs(np.gradient(heading)) / PATH_STEP
@@ -204,8 +219,11 @@ def _assemble(pieces: list[np.ndarray], meta: list, style, rng: np.random.Genera
         verts = np.flatnonzero(idx == k)
         if m is None or not len(verts):
             if m is None and len(verts):  # connector: take the slower neighbour limit
-                vmax[verts] = np.minimum(vmax[verts], 0.8 * min(
-                    meta[k - 1][3], meta[k + 1][3] if k + 1 < len(meta) else meta[k - 1][3]))
+                vmax[verts] = np.minimum(
+                    vmax[verts],
+                    0.8
+                    * min(meta[k - 1][3], meta[k + 1][3] if k + 1 < len(meta) else meta[k - 1][3]),
+                )
             continue
         road, direction, lane, speed, stop = m
         vmax[verts] = np.minimum(vmax[verts], speed)
@@ -227,7 +245,7 @@ def _timing(path: _Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # both recurrences are running minima once the linear term is taken out.
     i = np.arange(len(v))
     a_step, d_step = 2 * ACCEL * PATH_STEP, 2 * DECEL * PATH_STEP
-    u = a_step * i + np.minimum.accumulate(v ** 2 - a_step * i)
+    u = a_step * i + np.minimum.accumulate(v**2 - a_step * i)
     u = np.minimum(u, -d_step * i + np.minimum.accumulate((u + d_step * i)[::-1])[::-1])
     v = np.sqrt(np.maximum(u, 0.0))
     dwell = np.zeros(len(v))
@@ -239,7 +257,11 @@ def _timing(path: _Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s = i * PATH_STEP
     t = np.concatenate([arrive, arrive[stopped] + dwell[stopped]])  # a stop: arrive, then leave
     order = np.argsort(t, kind="stable")
-    return t[order], np.concatenate([s, s[stopped]])[order], np.concatenate([v, np.zeros(stopped.sum())])[order]
+    return (
+        t[order],
+        np.concatenate([s, s[stopped]])[order],
+        np.concatenate([v, np.zeros(stopped.sum())])[order],
+    )
 
 
 def _rotation(world, xy: np.ndarray, forward: np.ndarray) -> np.ndarray:
@@ -268,8 +290,14 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     wx, wy, wz = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
     xy, xz, yz = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
     f = 4 * r
-    rows = np.stack([np.stack([r, wx / f, wy / f, wz / f], 1), np.stack([wx / f, r, xy / f, xz / f], 1),
-                     np.stack([wy / f, xy / f, r, yz / f], 1), np.stack([wz / f, xz / f, yz / f, r], 1)])
+    rows = np.stack(
+        [
+            np.stack([r, wx / f, wy / f, wz / f], 1),
+            np.stack([wx / f, r, xy / f, xz / f], 1),
+            np.stack([wy / f, xy / f, r, yz / f], 1),
+            np.stack([wz / f, xz / f, yz / f, r], 1),
+        ]
+    )
     q = rows[k, np.arange(len(m))]
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     return q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -299,15 +327,24 @@ def _log_name(world, date_index: int, rng: np.random.Generator) -> tuple[str, in
     lay = world.layout
     day = world.dates[date_index]
     local = datetime(day.year, day.month, day.day, 8, 0, 0) + timedelta(
-        seconds=int(rng.integers(0, 10 * 3600)))
+        seconds=int(rng.integers(0, 10 * 3600))
+    )
     tz = timezone(timedelta(hours=lay.utc_offset_h))
     start = local.replace(tzinfo=tz)
     name = f"{lay.vehicle_prefix}-{local:%Y-%m-%d-%H-%M-%S}{lay.utc_offset_h * 100:+05d}"
     return name, int(start.timestamp()) * 1_000_000
 
 
-def _scene(world, path: _Path, knots, t_start: float, n_key: int, log_us: int, index: int,
-           rng: np.random.Generator) -> ScenePlan:
+def _scene(
+    world,
+    path: _Path,
+    knots,
+    t_start: float,
+    n_key: int,
+    log_us: int,
+    index: int,
+    rng: np.random.Generator,
+) -> ScenePlan:
     t_knots, s_knots, v_knots = knots
     n = n_key * KEYFRAME_EVERY
     t = t_start + np.arange(n) / SWEEP_HZ
@@ -324,8 +361,17 @@ def _scene(world, path: _Path, knots, t_start: float, n_key: int, log_us: int, i
     key = np.arange(n) % KEYFRAME_EVERY == 0
     speed = np.interp(t, t_knots, v_knots)
     slope = np.einsum("ij,ij->i", world.terrain.gradient(xy), fwd)
-    return ScenePlan(index, t_us, key, xyz, _rotation(world, xy, fwd), yaw, speed,
-                     _describe(speed, yaw, slope), int(rng.integers(2**62)))
+    return ScenePlan(
+        index,
+        t_us,
+        key,
+        xyz,
+        _rotation(world, xy, fwd),
+        yaw,
+        speed,
+        _describe(speed, yaw, slope),
+        int(rng.integers(2**62)),
+    )
 
 
 def plan_drives(world) -> list[LogPlan]:
@@ -350,8 +396,9 @@ def plan_drives(world) -> list[LogPlan]:
         path = _build_path(world, length, hist, explore, rng, rng.uniform(0.15, 0.4))
         knots = _timing(path)
         name, log_us = _log_name(world, li, rng)
-        log = LogPlan(world.location, li, li, name, str(world.dates[li]),
-                      "test" if li in test else "trainval")
+        log = LogPlan(
+            world.location, li, li, name, str(world.dates[li]), "test" if li in test else "trainval"
+        )
         t = float(rng.uniform(0.0, 10.0))
         for si in range(n_scenes):
             log.scenes.append(_scene(world, path, knots, t, n_keys[si], log_us, si, rng))

@@ -21,10 +21,34 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "Material", "MATERIALS", "Mesh", "box", "prism", "cylinder", "ellipsoid", "heightfield",
-    "triangulate_polygon", "polygon_area",
-    "ASPHALT", "ROAD_MARKING", "SIDEWALK", "CURB", "GRASS", "SOIL", "CONCRETE", "BRICK", "PLASTER",
-    "GLASS", "METAL", "WOOD", "FOLIAGE", "BARK", "CAR_PAINT", "PERSON", "SIGN", "FENCE",
+    "Material",
+    "MATERIALS",
+    "Mesh",
+    "box",
+    "prism",
+    "cylinder",
+    "ellipsoid",
+    "heightfield",
+    "triangulate_polygon",
+    "polygon_area",
+    "ASPHALT",
+    "ROAD_MARKING",
+    "SIDEWALK",
+    "CURB",
+    "GRASS",
+    "SOIL",
+    "CONCRETE",
+    "BRICK",
+    "PLASTER",
+    "GLASS",
+    "METAL",
+    "WOOD",
+    "FOLIAGE",
+    "BARK",
+    "CAR_PAINT",
+    "PERSON",
+    "SIGN",
+    "FENCE",
 ]
 
 
@@ -40,8 +64,26 @@ class Material:
     retroreflective: bool = False
 
 
-(ASPHALT, ROAD_MARKING, SIDEWALK, CURB, GRASS, SOIL, CONCRETE, BRICK, PLASTER, GLASS, METAL, WOOD,
- FOLIAGE, BARK, CAR_PAINT, PERSON, SIGN, FENCE) = range(18)
+(
+    ASPHALT,
+    ROAD_MARKING,
+    SIDEWALK,
+    CURB,
+    GRASS,
+    SOIL,
+    CONCRETE,
+    BRICK,
+    PLASTER,
+    GLASS,
+    METAL,
+    WOOD,
+    FOLIAGE,
+    BARK,
+    CAR_PAINT,
+    PERSON,
+    SIGN,
+    FENCE,
+) = range(18)
 
 # Reflectivities at 905 nm, roughly as published for automotive LiDAR targets.
 MATERIALS: dict[int, Material] = {
@@ -187,8 +229,11 @@ def triangulate_polygon(polygon: np.ndarray) -> np.ndarray:
                 break
         if ear is None:
             # Only collinear corners left that are not ears: drop a zero-area corner and go on.
-            flat = [k for k in range(n)
-                    if abs(_cross(p[idx[k - 1]], p[idx[k]], p[idx[(k + 1) % n]])) <= eps]
+            flat = [
+                k
+                for k in range(n)
+                if abs(_cross(p[idx[k - 1]], p[idx[k]], p[idx[(k + 1) % n]])) <= eps
+            ]
             if not flat:
                 raise ValueError(
                     f"footprint is not a simple polygon (self-intersecting?): {p.tolist()}"
@@ -227,10 +272,14 @@ def prism(
     if closed:
         parts.append(roof[:, ::-1] - k)
     faces = np.concatenate(parts)
-    mats = np.concatenate([
-        _materials(material, len(walls)),
-        _materials(material if roof_material is None else roof_material, len(faces) - len(walls)),
-    ])
+    mats = np.concatenate(
+        [
+            _materials(material, len(walls)),
+            _materials(
+                material if roof_material is None else roof_material, len(faces) - len(walls)
+            ),
+        ]
+    )
     return Mesh(vertices, faces, mats)
 
 
@@ -248,7 +297,11 @@ def box(
 
 
 def cylinder(
-    center_xy: Sequence[float], z0: float, radius: float, height: float, material: int,
+    center_xy: Sequence[float],
+    z0: float,
+    radius: float,
+    height: float,
+    material: int,
     segments: int = 10,
 ) -> Mesh:
     """Closed vertical cylinder (poles, trunks): ``segments`` sides, capped."""
@@ -260,7 +313,10 @@ def cylinder(
 
 
 def ellipsoid(
-    center: Sequence[float], radii: Sequence[float], material: int, rings: int = 6,
+    center: Sequence[float],
+    radii: Sequence[float],
+    material: int,
+    rings: int = 6,
     segments: int = 10,
 ) -> Mesh:
     """Closed UV ellipsoid (tree crowns, bushes): ``rings`` latitude bands, ``segments`` around."""

@@ -50,37 +50,70 @@ class Profile(BaseModel):
         return int(round(total))
 
 
-def _maps(ext: dict[str, tuple[float, float]], logs: dict[str, tuple[int, int, int, int]],
-          keys: tuple[int, ...] = (39, 40, 40, 41)) -> dict[str, MapProfile]:
+def _maps(
+    ext: dict[str, tuple[float, float]],
+    logs: dict[str, tuple[int, int, int, int]],
+    keys: tuple[int, ...] = (39, 40, 40, 41),
+) -> dict[str, MapProfile]:
     """``logs[map]`` = (logs, test logs, fewest and most scenes per log)."""
-    return {m: MapProfile(extent=ext[m], logs=logs[m][0], test_logs=logs[m][1],
-                          scenes_per_log=logs[m][2:], keyframes_per_scene=keys) for m in ext}
+    return {
+        m: MapProfile(
+            extent=ext[m],
+            logs=logs[m][0],
+            test_logs=logs[m][1],
+            scenes_per_log=logs[m][2:],
+            keyframes_per_scene=keys,
+        )
+        for m in ext
+    }
 
 
-BOS, ONE, QUE, HOL = ("boston-seaport", "singapore-onenorth", "singapore-queenstown",
-                      "singapore-hollandvillage")
+BOS, ONE, QUE, HOL = (
+    "boston-seaport",
+    "singapore-onenorth",
+    "singapore-queenstown",
+    "singapore-hollandvillage",
+)
 
 PROFILES: dict[str, Profile] = {
     "tiny": Profile(
-        name="tiny", description="seconds: a few short scenes per map, quarter azimuth resolution",
+        name="tiny",
+        description="seconds: a few short scenes per map, quarter azimuth resolution",
         n_azimuth=216,
-        maps=_maps({BOS: (420.0, 340.0), ONE: (620.0, 520.0), QUE: (440.0, 380.0), HOL: (300.0, 260.0)},
-                   {BOS: (3, 1, 2, 2), ONE: (3, 1, 2, 2), QUE: (3, 1, 2, 2), HOL: (2, 0, 2, 2)}, (8,)),
+        maps=_maps(
+            {BOS: (420.0, 340.0), ONE: (620.0, 520.0), QUE: (440.0, 380.0), HOL: (300.0, 260.0)},
+            {BOS: (3, 1, 2, 2), ONE: (3, 1, 2, 2), QUE: (3, 1, 2, 2), HOL: (2, 0, 2, 2)},
+            (8,),
+        ),
     ),
     "small": Profile(
-        name="small", description="the demo: about 2,000 keyframes over the four maps",
-        maps=_maps({BOS: (600.0, 460.0), ONE: (640.0, 540.0), QUE: (520.0, 440.0), HOL: (380.0, 320.0)},
-                   {BOS: (16, 2, 1, 2), ONE: (9, 1, 1, 2), QUE: (9, 2, 1, 2), HOL: (7, 0, 1, 2)}),
+        name="small",
+        description="the demo: about 2,000 keyframes over the four maps",
+        maps=_maps(
+            {BOS: (600.0, 460.0), ONE: (640.0, 540.0), QUE: (520.0, 440.0), HOL: (380.0, 320.0)},
+            {BOS: (16, 2, 1, 2), ONE: (9, 1, 1, 2), QUE: (9, 2, 1, 2), HOL: (7, 0, 1, 2)},
+        ),
     ),
     "bench": Profile(
-        name="bench", description="the benchmark world: about 15,000 keyframes",
-        maps=_maps({BOS: (1200.0, 900.0), ONE: (1100.0, 950.0), QUE: (900.0, 800.0), HOL: (550.0, 480.0)},
-                   {BOS: (36, 6, 4, 8), ONE: (22, 3, 3, 5), QUE: (20, 6, 3, 5), HOL: (16, 0, 2, 5)}),
+        name="bench",
+        description="the benchmark world: about 15,000 keyframes",
+        maps=_maps(
+            {BOS: (1200.0, 900.0), ONE: (1100.0, 950.0), QUE: (900.0, 800.0), HOL: (550.0, 480.0)},
+            {BOS: (36, 6, 4, 8), ONE: (22, 3, 3, 5), QUE: (20, 6, 3, 5), HOL: (16, 0, 2, 5)},
+        ),
     ),
     "full": Profile(
-        name="full", description="nuScenes-like: about 34k trainval and 6k test keyframes",
-        maps=_maps({BOS: (1800.0, 1300.0), ONE: (1500.0, 1300.0), QUE: (1300.0, 1100.0), HOL: (800.0, 650.0)},
-                   {BOS: (80, 12, 5, 9), ONE: (40, 4, 4, 8), QUE: (32, 10, 3, 7), HOL: (24, 0, 3, 6)}),
+        name="full",
+        description="nuScenes-like: about 34k trainval and 6k test keyframes",
+        maps=_maps(
+            {
+                BOS: (1800.0, 1300.0),
+                ONE: (1500.0, 1300.0),
+                QUE: (1300.0, 1100.0),
+                HOL: (800.0, 650.0),
+            },
+            {BOS: (80, 12, 5, 9), ONE: (40, 4, 4, 8), QUE: (32, 10, 3, 7), HOL: (24, 0, 3, 6)},
+        ),
     ),
 }
 
@@ -90,4 +123,6 @@ def get_profile(name: str) -> Profile:
     try:
         return PROFILES[name]
     except KeyError:
-        raise ValueError(f"unknown simulator profile {name!r}; choose one of {', '.join(PROFILES)}") from None
+        raise ValueError(
+            f"unknown simulator profile {name!r}; choose one of {', '.join(PROFILES)}"
+        ) from None

@@ -16,15 +16,41 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from placecell.sim.meshes import (ASPHALT, BARK, CAR_PAINT, FOLIAGE, GLASS, METAL, PERSON, Mesh,
-                                  box, cylinder, ellipsoid)
+from placecell.sim.meshes import (
+    ASPHALT,
+    BARK,
+    CAR_PAINT,
+    FOLIAGE,
+    GLASS,
+    METAL,
+    PERSON,
+    Mesh,
+    box,
+    cylinder,
+    ellipsoid,
+)
 
-__all__ = ["instances", "boxes", "CarModel", "CARS", "PARKED_CARS", "PEDESTRIAN", "PEDESTRIAN_SIZE",
-           "CROWN", "TRUNK", "POLE"]
+__all__ = [
+    "instances",
+    "boxes",
+    "CarModel",
+    "CARS",
+    "PARKED_CARS",
+    "PEDESTRIAN",
+    "PEDESTRIAN_SIZE",
+    "CROWN",
+    "TRUNK",
+    "POLE",
+]
 
 
-def instances(template: Mesh, xyz: np.ndarray, yaw: np.ndarray,
-              scale: np.ndarray | None = None, material: np.ndarray | None = None) -> Mesh:
+def instances(
+    template: Mesh,
+    xyz: np.ndarray,
+    yaw: np.ndarray,
+    scale: np.ndarray | None = None,
+    material: np.ndarray | None = None,
+) -> Mesh:
     """``len(xyz)`` copies of ``template``, each scaled (per axis, before rotation), turned by
     ``yaw`` about +z and moved to ``xyz``; ``material`` (n,) gives each copy one material."""
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
@@ -42,8 +68,11 @@ def instances(template: Mesh, xyz: np.ndarray, yaw: np.ndarray,
     out[..., 2] = v[..., 2] + xyz[:, None, 2]
     offsets = (np.arange(n, dtype=np.int32) * len(template.vertices))[:, None, None]
     faces = template.faces[None] + offsets
-    mats = (np.tile(template.material, n) if material is None
-            else np.repeat(np.asarray(material, dtype=np.uint8), template.n_faces))
+    mats = (
+        np.tile(template.material, n)
+        if material is None
+        else np.repeat(np.asarray(material, dtype=np.uint8), template.n_faces)
+    )
     return Mesh(out.reshape(-1, 3), faces.reshape(-1, 3), mats)
 
 
@@ -70,26 +99,44 @@ class CarModel:
 
 def _wheels(length: float, width: float, radius: float) -> list[Mesh]:
     ax = 0.5 * length - 0.9
-    return [box((x, y), 0.0, (2 * radius, 0.24, 2 * radius), 0.0, ASPHALT)
-            for x in (-ax, ax) for y in (-0.5 * width + 0.12, 0.5 * width - 0.12)]
+    return [
+        box((x, y), 0.0, (2 * radius, 0.24, 2 * radius), 0.0, ASPHALT)
+        for x in (-ax, ax)
+        for y in (-0.5 * width + 0.12, 0.5 * width - 0.12)
+    ]
 
 
 def _car(length: float, width: float, height: float, cabin: float, clearance: float) -> Mesh:
     body_h = (height - clearance) * (1.0 - cabin)
-    parts = [box((0.0, 0.0), clearance, (length, width, body_h), 0.0, CAR_PAINT),
-             box((-0.1 * length, 0.0), clearance + body_h,
-                 (0.55 * length, 0.9 * width, height - clearance - body_h), 0.0, GLASS)]
+    parts = [
+        box((0.0, 0.0), clearance, (length, width, body_h), 0.0, CAR_PAINT),
+        box(
+            (-0.1 * length, 0.0),
+            clearance + body_h,
+            (0.55 * length, 0.9 * width, height - clearance - body_h),
+            0.0,
+            GLASS,
+        ),
+    ]
     return Mesh.merge(parts + _wheels(length, width, 0.33))
 
 
 def _truck(length: float, width: float, height: float) -> Mesh:
     cab = 2.2
-    return Mesh.merge([
-        box((0.5 * length - 0.5 * cab, 0.0), 0.45, (cab, width, 0.75 * height), 0.0, CAR_PAINT),
-        box((0.5 * length - 0.5 * cab + 0.3, 0.0), 0.45 + 0.5 * height, (cab - 0.8, width * 0.96,
-            0.2 * height), 0.0, GLASS),
-        box((-0.5 * cab, 0.0), 0.5, (length - cab - 0.2, width, height - 0.5), 0.0, METAL),
-    ] + _wheels(length, width, 0.45))
+    return Mesh.merge(
+        [
+            box((0.5 * length - 0.5 * cab, 0.0), 0.45, (cab, width, 0.75 * height), 0.0, CAR_PAINT),
+            box(
+                (0.5 * length - 0.5 * cab + 0.3, 0.0),
+                0.45 + 0.5 * height,
+                (cab - 0.8, width * 0.96, 0.2 * height),
+                0.0,
+                GLASS,
+            ),
+            box((-0.5 * cab, 0.0), 0.5, (length - cab - 0.2, width, height - 0.5), 0.0, METAL),
+        ]
+        + _wheels(length, width, 0.45)
+    )
 
 
 CARS: dict[str, CarModel] = {
@@ -103,12 +150,14 @@ CARS: dict[str, CarModel] = {
 PARKED_CARS = ("sedan", "sedan", "hatchback", "suv", "suv", "van")
 
 PEDESTRIAN_SIZE = (0.6, 0.7, 1.75)  # nuScenes size order: width, length, height
-PEDESTRIAN = Mesh.merge([
-    box((0.0, -0.1), 0.0, (0.16, 0.14, 0.85), 0.0, PERSON),
-    box((0.0, 0.1), 0.0, (0.16, 0.14, 0.85), 0.0, PERSON),
-    box((0.0, 0.0), 0.85, (0.26, 0.44, 0.62), 0.0, PERSON),
-    ellipsoid((0.0, 0.0, 1.62), (0.1, 0.09, 0.12), PERSON, rings=4, segments=6),
-])
+PEDESTRIAN = Mesh.merge(
+    [
+        box((0.0, -0.1), 0.0, (0.16, 0.14, 0.85), 0.0, PERSON),
+        box((0.0, 0.1), 0.0, (0.16, 0.14, 0.85), 0.0, PERSON),
+        box((0.0, 0.0), 0.85, (0.26, 0.44, 0.62), 0.0, PERSON),
+        ellipsoid((0.0, 0.0, 1.62), (0.1, 0.09, 0.12), PERSON, rings=4, segments=6),
+    ]
+)
 
 CROWN = ellipsoid((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), FOLIAGE, rings=5, segments=8)
 TRUNK = cylinder((0.0, 0.0), 0.0, 1.0, 1.0, BARK, segments=6)

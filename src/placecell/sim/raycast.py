@@ -60,8 +60,9 @@ class RayHits:
 class _Scene:
     """One committed Embree scene over a subset of faces, in a local frame at ``origin``."""
 
-    def __init__(self, device: rtc.EmbreeDevice, mesh: Mesh, face_ids: np.ndarray | None,
-                 origin: np.ndarray) -> None:
+    def __init__(
+        self, device: rtc.EmbreeDevice, mesh: Mesh, face_ids: np.ndarray | None, origin: np.ndarray
+    ) -> None:
         faces = mesh.faces if face_ids is None else mesh.faces[face_ids]
         used, inverse = np.unique(faces.ravel(), return_inverse=True)
         local = (mesh.vertices[used] - origin).astype(np.float32)
@@ -74,8 +75,9 @@ class _Scene:
         if self.scene is not None:
             TriangleMesh(self.scene, local, inverse.reshape(-1, 3).astype(np.int32))
 
-    def cast(self, origin: np.ndarray, dirs: np.ndarray,
-             tfar: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def cast(
+        self, origin: np.ndarray, dirs: np.ndarray, tfar: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rays from ``origin`` (map frame, float64) along float32 ``dirs``, up to ``tfar``:
         (distance, face index or -1, unnormalised Ng). Misses keep their ``tfar``."""
         if self.scene is None or not len(dirs):
@@ -94,8 +96,9 @@ class Raycaster:
     ``apron`` bounds the ``max_range`` a cast may ask for. ``max_tiles`` tiles stay cached.
     """
 
-    def __init__(self, static: Mesh, tile_size: float = 256.0, apron: float = 100.0,
-                 max_tiles: int = 16) -> None:
+    def __init__(
+        self, static: Mesh, tile_size: float = 256.0, apron: float = 100.0, max_tiles: int = 16
+    ) -> None:
         if tile_size <= 0 or apron <= 0:
             raise ValueError(f"tile_size and apron must be > 0, got {tile_size}, {apron}")
         self.static = static
@@ -106,7 +109,9 @@ class Raycaster:
         # (F,2) face bounding boxes in xy, float32 and padded by a metre: only to pick tiles.
         xy = [static.vertices[:, k][static.faces] for k in range(2)]
         self._lo = np.stack([c.min(axis=1, initial=np.inf) - 1.0 for c in xy], 1).astype(np.float32)
-        self._hi = np.stack([c.max(axis=1, initial=-np.inf) + 1.0 for c in xy], 1).astype(np.float32)
+        self._hi = np.stack([c.max(axis=1, initial=-np.inf) + 1.0 for c in xy], 1).astype(
+            np.float32
+        )
         self._z = float(np.median(static.vertices[:, 2])) if len(static.vertices) else 0.0
         self._tiles: OrderedDict[tuple[int, int], _Scene] = OrderedDict()
         self.tiles_built = 0
@@ -131,8 +136,13 @@ class Raycaster:
             self._tiles.popitem(last=False)
         return scene
 
-    def cast(self, origin: np.ndarray, directions: np.ndarray, max_range: float,
-             dynamic: Mesh | None = None) -> RayHits:
+    def cast(
+        self,
+        origin: np.ndarray,
+        directions: np.ndarray,
+        max_range: float,
+        dynamic: Mesh | None = None,
+    ) -> RayHits:
         """Cast rays from one ``origin`` (3,) along unit ``directions`` (R,3), both in the map
         frame; the first hit within ``max_range`` of the static or the dynamic mesh wins."""
         origin = np.asarray(origin, dtype=np.float64).reshape(3)
@@ -163,8 +173,14 @@ class Raycaster:
         return RayHits(rng, ng * scale[:, None], material)
 
 
-def _dynamic_candidates(mesh: Mesh, origin: np.ndarray, dirs: np.ndarray, max_range: float,
-                        az_bins: int = 360, el_bins: int = 180) -> tuple[np.ndarray, np.ndarray]:
+def _dynamic_candidates(
+    mesh: Mesh,
+    origin: np.ndarray,
+    dirs: np.ndarray,
+    max_range: float,
+    az_bins: int = 360,
+    el_bins: int = 180,
+) -> tuple[np.ndarray, np.ndarray]:
     """Faces of ``mesh`` within ``max_range`` and the rays that may hit them.
 
     Casting every ray against even a tiny scene costs as much as the static cast (embreex's
@@ -189,10 +205,20 @@ def _dynamic_candidates(mesh: Mesh, origin: np.ndarray, dirs: np.ndarray, max_ra
     half = np.where(full, np.pi, np.arcsin(np.clip(ratio, 0.0, 1.0)))
     az_lo, az_hi = az_c - half, az_c + half
     # Boxes that cross +-pi are split in two.
-    lo = np.concatenate([np.maximum(az_lo, -np.pi), (az_lo + 2 * np.pi)[az_lo < -np.pi],
-                         np.full(int((az_hi > np.pi).sum()), -np.pi)])
-    hi = np.concatenate([np.minimum(az_hi, np.pi), np.full(int((az_lo < -np.pi).sum()), np.pi),
-                         (az_hi - 2 * np.pi)[az_hi > np.pi]])
+    lo = np.concatenate(
+        [
+            np.maximum(az_lo, -np.pi),
+            (az_lo + 2 * np.pi)[az_lo < -np.pi],
+            np.full(int((az_hi > np.pi).sum()), -np.pi),
+        ]
+    )
+    hi = np.concatenate(
+        [
+            np.minimum(az_hi, np.pi),
+            np.full(int((az_lo < -np.pi).sum()), np.pi),
+            (az_hi - 2 * np.pi)[az_hi > np.pi],
+        ]
+    )
     e_lo = np.concatenate([el_lo, el_lo[az_lo < -np.pi], el_lo[az_hi > np.pi]])
     e_hi = np.concatenate([el_hi, el_hi[az_lo < -np.pi], el_hi[az_hi > np.pi]])
     j0, j1 = _bin(lo, -np.pi, 2 * np.pi, az_bins), _bin(hi, -np.pi, 2 * np.pi, az_bins) + 1

@@ -48,8 +48,11 @@ def points_in_box(points_map: np.ndarray, box: AgentBox) -> int:
     c, s = np.cos(box.yaw), np.sin(box.yaw)
     along, across = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
     w, l, h = box.size
-    return int(np.count_nonzero((np.abs(along) <= l / 2) & (np.abs(across) <= w / 2)
-                                & (np.abs(d[:, 2]) <= h / 2)))
+    return int(
+        np.count_nonzero(
+            (np.abs(along) <= l / 2) & (np.abs(across) <= w / 2) & (np.abs(d[:, 2]) <= h / 2)
+        )
+    )
 
 
 def _attribute(box: AgentBox) -> str:
@@ -58,8 +61,14 @@ def _attribute(box: AgentBox) -> str:
     return "vehicle.moving" if box.moving else "vehicle.stopped"
 
 
-def render_log(world: World, log: LogPlan, n_azimuth: int, root: Path, static: dict[str, list[dict]],
-               sweeps: bool = False) -> Generator[None, None, LogResult]:
+def render_log(
+    world: World,
+    log: LogPlan,
+    n_azimuth: int,
+    root: Path,
+    static: dict[str, list[dict]],
+    sweeps: bool = False,
+) -> Generator[None, None, LogResult]:
     """Ray-cast every keyframe (and, with ``sweeps``, every 20 Hz sweep between keyframes) of
     ``log``, writing ``samples/LIDAR_TOP`` / ``sweeps/LIDAR_TOP`` files under ``root``."""
     caster = Raycaster(world.static_mesh(log.date_index))
@@ -87,8 +96,18 @@ def render_log(world: World, log: LogPlan, n_azimuth: int, root: Path, static: d
             anns = []
             if key and boxes:
                 in_map = pts[:, :3].astype(np.float64) @ s2m[:3, :3].T + s2m[:3, 3]
-                anns = [Annotation(b.agent, b.category, _attribute(b), tuple(b.center), b.size, b.yaw,
-                                   points_in_box(in_map, b)) for b in boxes]
+                anns = [
+                    Annotation(
+                        b.agent,
+                        b.category,
+                        _attribute(b),
+                        tuple(b.center),
+                        b.size,
+                        b.yaw,
+                        points_in_box(in_map, b),
+                    )
+                    for b in boxes
+                ]
             files.append(SweepFile(scene.index, k, name, key, anns))
             if len(pts) < SPARSE:
                 sparse.append(name)
@@ -97,5 +116,13 @@ def render_log(world: World, log: LogPlan, n_azimuth: int, root: Path, static: d
             n_bytes += len(data)
             yield
     rows = log_tables(log, files, static, Tokens(world.rng("tokens", log.index)))
-    return LogResult(log.location, log.index, rows, n_sweeps, n_sweeps * 32 * n_azimuth, n_points,
-                     n_bytes, sparse)
+    return LogResult(
+        log.location,
+        log.index,
+        rows,
+        n_sweeps,
+        n_sweeps * 32 * n_azimuth,
+        n_points,
+        n_bytes,
+        sparse,
+    )

@@ -21,8 +21,16 @@ import numpy as np
 
 from placecell.sim.layouts import Layout
 
-__all__ = ["Road", "RoadNetwork", "grid_network", "resample", "arclength", "tangents",
-           "offset_line", "point_at"]
+__all__ = [
+    "Road",
+    "RoadNetwork",
+    "grid_network",
+    "resample",
+    "arclength",
+    "tangents",
+    "offset_line",
+    "point_at",
+]
 
 PARKING_WIDTH = 2.3
 MARGIN = 45.0  # junctions stay this far inside the map extent
@@ -80,8 +88,14 @@ class Road:
 class RoadNetwork:
     """Junction nodes (N,2), roads, and the lane geometry the drives and the traffic follow."""
 
-    def __init__(self, nodes: np.ndarray, roads: list[Road], lane_width: float, sidewalk: float,
-                 drive_side: int) -> None:
+    def __init__(
+        self,
+        nodes: np.ndarray,
+        roads: list[Road],
+        lane_width: float,
+        sidewalk: float,
+        drive_side: int,
+    ) -> None:
         self.nodes = np.asarray(nodes, dtype=np.float64)
         self.roads = roads
         self.lane_width = lane_width
@@ -89,7 +103,7 @@ class RoadNetwork:
         self.drive_side = drive_side
         self.incident: list[list[tuple[int, int]]] = [[] for _ in range(len(self.nodes))]
         for i, r in enumerate(roads):
-            self.incident[r.u].append((i, 1))   # leaving u along +1
+            self.incident[r.u].append((i, 1))  # leaving u along +1
             self.incident[r.v].append((i, -1))  # leaving v along -1
         self.radius = np.array([self._junction_radius(n) for n in range(len(self.nodes))])
 
@@ -127,8 +141,9 @@ class RoadNetwork:
         if b - a < 2.0:  # very short road: keep its middle
             a, b = 0.5 * cum[-1] - 1.0, 0.5 * cum[-1] + 1.0
         keep = (cum > a) & (cum < b)
-        trimmed = np.vstack([point_at(line, np.array([a]), cum), line[keep],
-                             point_at(line, np.array([b]), cum)])
+        trimmed = np.vstack(
+            [point_at(line, np.array([a]), cum), line[keep], point_at(line, np.array([b]), cum)]
+        )
         return offset_line(trimmed, self.lane_offset(road, lane) + lateral)
 
     def outgoing(self, node: int) -> list[tuple[int, int]]:
@@ -143,9 +158,16 @@ class RoadNetwork:
         h1 = np.arctan2(*(b[2] - b[0])[::-1])
         return float((h1 - h0 + np.pi) % (2 * np.pi) - np.pi)
 
-    def connector(self, end_in: np.ndarray, dir_in: np.ndarray, start_out: np.ndarray,
-                  dir_out: np.ndarray, step: float = 1.0) -> np.ndarray:
-        """A cubic Bezier from the end of one lane to the start of the next (interior points only)."""
+    def connector(
+        self,
+        end_in: np.ndarray,
+        dir_in: np.ndarray,
+        start_out: np.ndarray,
+        dir_out: np.ndarray,
+        step: float = 1.0,
+    ) -> np.ndarray:
+        """A cubic Bezier from the end of one lane to the start of the next
+        (interior points only)."""
         gap = float(np.linalg.norm(start_out - end_in))
         handle = max(0.4 * gap, 2.0)
         if float(np.dot(dir_in, dir_out)) < -0.7:  # U-turn: swing wide
@@ -153,8 +175,12 @@ class RoadNetwork:
         c1, c2 = end_in + dir_in * handle, start_out - dir_out * handle
         n = max(int(np.ceil((gap + handle) / step)), 3)
         t = np.linspace(0.0, 1.0, n + 1)[1:-1, None]
-        return ((1 - t) ** 3 * end_in + 3 * (1 - t) ** 2 * t * c1 + 3 * (1 - t) * t ** 2 * c2
-                + t ** 3 * start_out)
+        return (
+            (1 - t) ** 3 * end_in
+            + 3 * (1 - t) ** 2 * t * c1
+            + 3 * (1 - t) * t**2 * c2
+            + t**3 * start_out
+        )
 
     @property
     def total_length(self) -> float:
@@ -219,11 +245,13 @@ def _bent_line(a: np.ndarray, b: np.ndarray, bend: float, wiggle: float) -> np.n
     c1 = a + d / 3 + left * (bend + wiggle)
     c2 = a + 2 * d / 3 + left * (bend - wiggle)
     t = np.linspace(0.0, 1.0, 64)[:, None]
-    curve = (1 - t) ** 3 * a + 3 * (1 - t) ** 2 * t * c1 + 3 * (1 - t) * t ** 2 * c2 + t ** 3 * b
+    curve = (1 - t) ** 3 * a + 3 * (1 - t) ** 2 * t * c1 + 3 * (1 - t) * t**2 * c2 + t**3 * b
     return resample(curve, 2.0)
 
 
-def grid_network(layout: Layout, extent: tuple[float, float], rng: np.random.Generator) -> RoadNetwork:
+def grid_network(
+    layout: Layout, extent: tuple[float, float], rng: np.random.Generator
+) -> RoadNetwork:
     """A (rotated, jittered, bent, thinned) grid of roads filling ``extent`` = (width, height)."""
     width, height = extent
     span = float(np.hypot(width, height)) + 200.0
@@ -234,8 +262,12 @@ def grid_network(layout: Layout, extent: tuple[float, float], rng: np.random.Gen
     local = np.stack([gx.ravel(), gy.ravel()], axis=1)
     local = local + rng.normal(0.0, layout.jitter, local.shape) if layout.jitter else local
     pts = local @ np.array([[c, s], [-s, c]]) + np.array([width / 2, height / 2])
-    inside = ((pts[:, 0] > MARGIN) & (pts[:, 0] < width - MARGIN)
-              & (pts[:, 1] > MARGIN) & (pts[:, 1] < height - MARGIN))
+    inside = (
+        (pts[:, 0] > MARGIN)
+        & (pts[:, 0] < width - MARGIN)
+        & (pts[:, 1] > MARGIN)
+        & (pts[:, 1] < height - MARGIN)
+    )
     nx, ny = len(xs), len(ys)
     cand: list[tuple[int, int, bool]] = []  # (node a, node b, major)
     for i in range(nx):
@@ -247,8 +279,7 @@ def grid_network(layout: Layout, extent: tuple[float, float], rng: np.random.Gen
                 cand.append((a, a + 1, i % layout.major_every == 0))
     cand = [e for e in cand if inside[e[0]] and inside[e[1]]]
     tree = _spanning_tree(len(pts), [(a, b) for a, b, _ in cand], rng)
-    kept = [e for k, e in enumerate(cand)
-            if k in tree or e[2] or rng.random() >= layout.removal]
+    kept = [e for k, e in enumerate(cand) if k in tree or e[2] or rng.random() >= layout.removal]
     alive = _largest_component(len(pts), [(a, b) for a, b, _ in kept])
     kept = [e for e in kept if alive[e[0]]]
     used = np.unique(np.array([[a, b] for a, b, _ in kept]).ravel())

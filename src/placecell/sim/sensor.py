@@ -32,15 +32,26 @@ from placecell.sim.meshes import MATERIALS, Mesh
 from placecell.sim.raycast import NO_MATERIAL, Raycaster
 
 __all__ = [
-    "HDL32E", "LIDAR_TOP_TRANSLATION", "LIDAR_TOP_ROTATION", "EGO_BOX", "sensor_to_map",
-    "pose_matrix", "yaw_to_quat", "quat_to_yaw", "quat_to_matrix",
+    "HDL32E",
+    "LIDAR_TOP_TRANSLATION",
+    "LIDAR_TOP_ROTATION",
+    "EGO_BOX",
+    "sensor_to_map",
+    "pose_matrix",
+    "yaw_to_quat",
+    "quat_to_yaw",
+    "quat_to_matrix",
 ]
 
 # calibrated_sensor of LIDAR_TOP in the real nuScenes logs (ego -> sensor): sensor x points to
 # the right of the car, y forward, z up, i.e. about -90 deg of yaw with a small tilt.
 LIDAR_TOP_TRANSLATION = (0.943713, 0.0, 1.84023)
-LIDAR_TOP_ROTATION = (0.7077955119163518, -0.006492242056004365, 0.010646214713995808,
-                      -0.7063073142877817)
+LIDAR_TOP_ROTATION = (
+    0.7077955119163518,
+    -0.006492242056004365,
+    0.010646214713995808,
+    -0.7063073142877817,
+)
 # Ego body (Renault Zoe, ego origin at the rear axle on the ground): x from, x to, y from, y to,
 # z from, z to, metres in the ego frame. Returns inside it are removed.
 EGO_BOX = (-1.0, 3.1, -0.9, 0.9, -1.0, 2.0)
@@ -49,11 +60,13 @@ EGO_BOX = (-1.0, 3.1, -0.9, 0.9, -1.0, 2.0)
 def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
     """(3,3) rotation matrix of a quaternion (w, x, y, z); normalised first."""
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def yaw_to_quat(yaw: float) -> tuple[float, float, float, float]:
@@ -139,14 +152,24 @@ class HDL32E:
         el = np.deg2rad(self.elevations_deg)
         az = azimuth_offset - 2 * np.pi * np.arange(self.n_azimuth) / self.n_azimuth
         ce = np.cos(el)[None, :]
-        d = np.stack([
-            ce * np.cos(az)[:, None], ce * np.sin(az)[:, None],
-            np.broadcast_to(np.sin(el)[None, :], (self.n_azimuth, self.n_rings)),
-        ], axis=-1)
+        d = np.stack(
+            [
+                ce * np.cos(az)[:, None],
+                ce * np.sin(az)[:, None],
+                np.broadcast_to(np.sin(el)[None, :], (self.n_azimuth, self.n_rings)),
+            ],
+            axis=-1,
+        )
         return d.reshape(-1, 3)
 
-    def sweep(self, raycaster: Raycaster, sensor_to_map: np.ndarray, rng: np.random.Generator,
-              dynamic: Mesh | None = None, ego_to_map: np.ndarray | None = None) -> np.ndarray:
+    def sweep(
+        self,
+        raycaster: Raycaster,
+        sensor_to_map: np.ndarray,
+        rng: np.random.Generator,
+        dynamic: Mesh | None = None,
+        ego_to_map: np.ndarray | None = None,
+    ) -> np.ndarray:
         """One revolution from pose ``sensor_to_map`` (4,4): (N,5) float32 points in the SENSOR
         frame (x, y, z, intensity 0..255, ring 0..31). ``ego_to_map`` locates the ego body for its
         removal when the sensor is not mounted at the LIDAR_TOP calibration."""
@@ -198,8 +221,14 @@ class HDL32E:
     def _in_ego_box(self, pts: np.ndarray, sensor_to_ego: np.ndarray) -> np.ndarray:
         ego = pts @ sensor_to_ego[:3, :3].T + sensor_to_ego[:3, 3]
         x0, x1, y0, y1, z0, z1 = self.ego_box
-        return ((ego[:, 0] >= x0) & (ego[:, 0] <= x1) & (ego[:, 1] >= y0) & (ego[:, 1] <= y1)
-                & (ego[:, 2] >= z0) & (ego[:, 2] <= z1))
+        return (
+            (ego[:, 0] >= x0)
+            & (ego[:, 0] <= x1)
+            & (ego[:, 1] >= y0)
+            & (ego[:, 1] <= y1)
+            & (ego[:, 2] >= z0)
+            & (ego[:, 2] <= z1)
+        )
 
     @staticmethod
     def _sensor_to_ego(sensor_to_map: np.ndarray, ego_to_map: np.ndarray | None) -> np.ndarray:

@@ -25,11 +25,17 @@ from pathlib import Path
 import numpy as np
 
 from placecell import __version__
-from placecell.data.record import DataError
-from placecell.report import info, track, warn
+from placecell.console import info, track, warn
+from placecell.errors import DataError
 from placecell.sim.drives import LogPlan, plan_drives
-from placecell.sim.nuscenes_writer import (TABLES, Tokens, map_table, static_tables, write_map_png,
-                                           write_version)
+from placecell.sim.nuscenes_writer import (
+    TABLES,
+    Tokens,
+    map_table,
+    static_tables,
+    write_map_png,
+    write_version,
+)
 from placecell.sim.profiles import Profile, get_profile
 from placecell.sim.render import SPARSE, LogResult, render_log
 from placecell.sim.world import World, rng_for
@@ -56,15 +62,25 @@ def _prepare(root: Path, profile: str, seed: int, sweeps: bool) -> bool:
         return False
     marker = read_marker(root)
     if marker is None:
-        raise DataError(root, "is not empty and holds no placecell simulated world (no simulated.json)",
-                        "Refusing to overwrite it: pick an empty or new --out folder")
-    same = (marker.get("profile"), marker.get("seed"), marker.get("sweeps")) == (profile, seed, sweeps)
+        raise DataError(
+            root,
+            "is not empty and holds no placecell simulated world (no simulated.json)",
+            "Refusing to overwrite it: pick an empty or new --out folder",
+        )
+    same = (marker.get("profile"), marker.get("seed"), marker.get("sweeps")) == (
+        profile,
+        seed,
+        sweeps,
+    )
     if same and marker.get("status") == "complete":
         return True
     if not same:
-        raise DataError(root, f"holds a simulated world of profile {marker.get('profile')!r}, seed "
-                        f"{marker.get('seed')}, sweeps {marker.get('sweeps')}",
-                        "Pick another --out folder, or delete this one to replace it")
+        raise DataError(
+            root,
+            f"holds a simulated world of profile {marker.get('profile')!r}, seed "
+            f"{marker.get('seed')}, sweeps {marker.get('sweeps')}",
+            "Pick another --out folder, or delete this one to replace it",
+        )
     for name in OURS:  # our own half-written world with the same settings: start again
         path = root / name
         if path.is_dir():
@@ -92,8 +108,14 @@ _WORKER: dict = {}
 
 
 def _worker_init(profile: str, seed: int, root: str, sweeps: bool, static: dict) -> None:
-    _WORKER.update(profile=get_profile(profile), seed=seed, root=Path(root), sweeps=sweeps,
-                   static=static, worlds={})
+    _WORKER.update(
+        profile=get_profile(profile),
+        seed=seed,
+        root=Path(root),
+        sweeps=sweeps,
+        static=static,
+        worlds={},
+    )
 
 
 def _worker_task(task: tuple[str, int]) -> LogResult:
@@ -105,8 +127,14 @@ def _worker_task(task: tuple[str, int]) -> LogResult:
         cache.clear()  # one map at a time per worker: keep memory flat
         cache[location] = (world, plan_drives(world))
     world, plans = cache[location]
-    gen = render_log(world, plans[index], _WORKER["profile"].n_azimuth, _WORKER["root"],
-                     _WORKER["static"], _WORKER["sweeps"])
+    gen = render_log(
+        world,
+        plans[index],
+        _WORKER["profile"].n_azimuth,
+        _WORKER["root"],
+        _WORKER["static"],
+        _WORKER["sweeps"],
+    )
     while True:
         try:
             next(gen)
@@ -114,19 +142,35 @@ def _worker_task(task: tuple[str, int]) -> LogResult:
             return stop.value
 
 
-def _run(prof: Profile, worlds: dict[str, World], plans: dict[str, list[LogPlan]], root: Path,
-         static: dict, sweeps: bool, seed: int, workers: int) -> list[LogResult]:
+def _run(
+    prof: Profile,
+    worlds: dict[str, World],
+    plans: dict[str, list[LogPlan]],
+    root: Path,
+    static: dict,
+    sweeps: bool,
+    seed: int,
+    workers: int,
+) -> list[LogResult]:
     """Render every log with a progress bar per map (sweeps/s); results in map/log order."""
     out: list[LogResult] = []
     totals = {loc: sum(_n_sweeps(log, sweeps) for log in plans[loc]) for loc in worlds}
     if workers <= 1:
         for loc in worlds:
+
             def rendered(loc: str = loc) -> Iterator[None]:
                 for log in plans[loc]:
-                    out.append((yield from render_log(worlds[loc], log, prof.n_azimuth, root,
-                                                      static, sweeps)))
-            for _ in track(rendered(), f"{loc} ({len(plans[loc])} logs)", total=totals[loc],
-                           unit="sweeps"):
+                    out.append(
+                        (
+                            yield from render_log(
+                                worlds[loc], log, prof.n_azimuth, root, static, sweeps
+                            )
+                        )
+                    )
+
+            for _ in track(
+                rendered(), f"{loc} ({len(plans[loc])} logs)", total=totals[loc], unit="sweeps"
+            ):
                 pass
         return out
     tasks = [(loc, log.index) for loc in worlds for log in plans[loc]]
@@ -134,23 +178,31 @@ def _run(prof: Profile, worlds: dict[str, World], plans: dict[str, list[LogPlan]
     with ctx.Pool(workers, _worker_init, (prof.name, seed, str(root), sweeps, static)) as pool:
         stream = pool.imap(_worker_task, tasks)
         for loc in worlds:
+
             def sweeps_of(loc: str = loc) -> Iterator[None]:
                 for log in plans[loc]:
                     res = next(stream)
                     out.append(res)
                     yield from range(_n_sweeps(log, sweeps))
-            for _ in track(sweeps_of(), f"{loc} ({len(plans[loc])} logs)", total=totals[loc],
-                           unit="sweeps"):
+
+            for _ in track(
+                sweeps_of(), f"{loc} ({len(plans[loc])} logs)", total=totals[loc], unit="sweeps"
+            ):
                 pass
     return out
 
 
 # ---- tables and files ------------------------------------------------------------------------
 
+
 def _scene_names(plans: dict[str, list[LogPlan]], rng: np.random.Generator) -> dict[tuple, str]:
-    """"scene-NNNN" in time order over all maps and versions, with gaps as in nuScenes."""
-    scenes = sorted((int(s.t_us[0]), loc, log.index, s.index)
-                    for loc, logs in plans.items() for log in logs for s in log.scenes)
+    """ "scene-NNNN" in time order over all maps and versions, with gaps as in nuScenes."""
+    scenes = sorted(
+        (int(s.t_us[0]), loc, log.index, s.index)
+        for loc, logs in plans.items()
+        for log in logs
+        for s in log.scenes
+    )
     names, n = {}, 0
     for _, loc, li, si in scenes:
         n += 1 + int(rng.random() < 0.15)
@@ -158,8 +210,13 @@ def _scene_names(plans: dict[str, list[LogPlan]], rng: np.random.Generator) -> d
     return names
 
 
-def _tables(results: list[LogResult], plans: dict[str, list[LogPlan]], static: dict,
-            map_tokens: dict[str, str], seed: int) -> dict[str, dict[str, list[dict]]]:
+def _tables(
+    results: list[LogResult],
+    plans: dict[str, list[LogPlan]],
+    static: dict,
+    map_tokens: dict[str, str],
+    seed: int,
+) -> dict[str, dict[str, list[dict]]]:
     names = _scene_names(plans, rng_for(seed, "scene-names"))
     order = rng_for(seed, "table-order")
     versions = {}
@@ -187,12 +244,12 @@ def _readme(prof: Profile, seed: int, sweeps: bool, counts: dict) -> str:
     return f"""# SIMULATED nuScenes-format LiDAR world
 
 This dataroot was **simulated** by `placecell simulate` (placecell {__version__}); it holds no
-real sensor data. Profile `{prof.name}` ({prof.description}), seed {seed}, sweeps {'on' if sweeps else 'off'}.
-Rewrite it with `placecell simulate --profile {prof.name} --seed {seed} --out <DIR>{' --sweeps' if sweeps else ''}`.
+real sensor data. Profile `{prof.name}` ({prof.description}), seed {seed}, sweeps {"on" if sweeps else "off"}.
+Rewrite it with `placecell simulate --profile {prof.name} --seed {seed} --out <DIR>{" --sweeps" if sweeps else ""}`.
 
 Layout as nuScenes v1.0: `v1.0-trainval/` and `v1.0-test/` (13 JSON tables each), `maps/` (semantic
 prior PNGs, 0.1 m per pixel), `samples/LIDAR_TOP/*.pcd.bin` (float32 x, y, z, intensity, ring in
-the LIDAR_TOP frame){', `sweeps/LIDAR_TOP/`' if sweeps else ''}. `log.vehicle` is "simulated (placecell)".
+the LIDAR_TOP frame){", `sweeps/LIDAR_TOP/`" if sweeps else ""}. `log.vehicle` is "simulated (placecell)".
 The LiDAR is a simulated Velodyne HDL-32E ({prof.n_azimuth} azimuth steps) ray cast with Embree.
 
 | map | trainval keyframes | test keyframes |
@@ -201,17 +258,25 @@ The LiDAR is a simulated Velodyne HDL-32E ({prof.n_azimuth} azimuth steps) ray c
 """
 
 
-def simulate(profile: str, seed: int, out: Path, sweeps: bool = False, workers: int | None = None) -> Path:
-    """Write (or find complete) the simulated world ``profile`` / ``seed`` under ``out``; returns the
-    dataroot. ``workers`` processes render logs (None: one for small jobs, else every CPU)."""
+def simulate(
+    profile: str, seed: int, out: Path, sweeps: bool = False, workers: int | None = None
+) -> Path:
+    """Write (or find complete) the simulated world ``profile`` / ``seed`` under ``out``; returns
+    the dataroot. ``workers`` processes render logs (None: one for small jobs, else every CPU)."""
     prof = get_profile(profile)
     root = Path(out)
     if _prepare(root, prof.name, int(seed), bool(sweeps)):
         info(f"[green]{root}[/green]: simulated world '{prof.name}' seed {seed} is already there")
         return root
     root.mkdir(parents=True, exist_ok=True)
-    marker = {"simulator": "placecell simulate", "version": __version__, "profile": prof.name,
-              "seed": int(seed), "sweeps": bool(sweeps), "status": "writing"}
+    marker = {
+        "simulator": "placecell simulate",
+        "version": __version__,
+        "profile": prof.name,
+        "seed": int(seed),
+        "sweeps": bool(sweeps),
+        "status": "writing",
+    }
     _write_marker(root, marker)
     worlds = {loc: World(loc, prof.maps[loc], int(seed)) for loc in sorted(prof.maps)}
     plans = {loc: plan_drives(w) for loc, w in worlds.items()}
@@ -225,18 +290,29 @@ def simulate(profile: str, seed: int, out: Path, sweeps: bool = False, workers: 
     (root / "maps").mkdir(exist_ok=True)
     for loc, world in worlds.items():
         mask = world.road_mask(MAP_RESOLUTION, world.network.sidewalk)
-        write_map_png(root / "maps" / f"{map_tokens[loc]}.png", mask, int(round(MAP_RESOLUTION / 0.1)))
+        write_map_png(
+            root / "maps" / f"{map_tokens[loc]}.png", mask, int(round(MAP_RESOLUTION / 0.1))
+        )
     for version, tables in _tables(results, plans, static, map_tokens, int(seed)).items():
         write_version(root, version, tables)
-    counts = {loc: {s: sum(log.n_keyframes for log in plans[loc] if log.split == s)
-                    for s in VERSIONS} for loc in worlds}
+    counts = {
+        loc: {s: sum(log.n_keyframes for log in plans[loc] if log.split == s) for s in VERSIONS}
+        for loc in worlds
+    }
     (root / "README.md").write_text(_readme(prof, int(seed), bool(sweeps), counts))
-    marker.update(status="complete", keyframes=counts, sweeps_written=sum(r.sweeps for r in results),
-                  rays=sum(r.rays for r in results), points=sum(r.points for r in results),
-                  bytes=sum(r.bytes for r in results),
-                  sparse_sweeps=sorted(f for r in results for f in r.sparse))
+    marker.update(
+        status="complete",
+        keyframes=counts,
+        sweeps_written=sum(r.sweeps for r in results),
+        rays=sum(r.rays for r in results),
+        points=sum(r.points for r in results),
+        bytes=sum(r.bytes for r in results),
+        sparse_sweeps=sorted(f for r in results for f in r.sparse),
+    )
     _write_marker(root, marker)
     if marker["sparse_sweeps"]:
-        warn(f"{root}: {len(marker['sparse_sweeps'])} sweeps have fewer than {SPARSE} points "
-             f"(listed under sparse_sweeps in {MARKER}); the sensor was boxed in by an object")
+        warn(
+            f"{root}: {len(marker['sparse_sweeps'])} sweeps have fewer than {SPARSE} points "
+            f"(listed under sparse_sweeps in {MARKER}); the sensor was boxed in by an object"
+        )
     return root

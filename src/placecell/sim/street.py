@@ -16,15 +16,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from placecell.sim.meshes import (ASPHALT, CURB, FENCE, FOLIAGE, METAL, ROAD_MARKING, SIDEWALK,
-                                  SIGN, Mesh, box)
+from placecell.sim.meshes import (
+    ASPHALT,
+    CURB,
+    FENCE,
+    FOLIAGE,
+    METAL,
+    ROAD_MARKING,
+    SIDEWALK,
+    SIGN,
+    Mesh,
+    box,
+)
 from placecell.sim.props import CARS, CROWN, PARKED_CARS, POLE, TRUNK, instances
 from placecell.sim.roads import PARKING_WIDTH, arclength, offset_line, point_at, resample, tangents
 
 __all__ = ["Street", "KERB"]
 
-KERB = 0.15        # sidewalk height above the road (m)
-MARK_LIFT = 0.01   # paint sits this far above the asphalt
+KERB = 0.15  # sidewalk height above the road (m)
+MARK_LIFT = 0.01  # paint sits this far above the asphalt
 PARK_REACH = 45.0  # park trees grow at most this far from a road (m)
 
 
@@ -42,7 +52,9 @@ def _quads(corners: list[np.ndarray], z: list[np.ndarray], mat: int) -> Mesh:
     each, ``z`` their heights; normals up."""
     a0, a1, b0, b1 = corners
     k = len(a0)
-    v = np.concatenate([np.column_stack([p, h]) for p, h in zip((a0, b0, b1, a1), (z[0], z[2], z[3], z[1]))])
+    v = np.concatenate(
+        [np.column_stack([p, h]) for p, h in zip((a0, b0, b1, a1), (z[0], z[2], z[3], z[1]))]
+    )
     i = np.arange(k, dtype=np.int32)
     f = np.concatenate([np.stack([i, i + k, i + 2 * k], 1), np.stack([i, i + 2 * k, i + 3 * k], 1)])
     return Mesh(v, f, np.full(len(f), mat, np.uint8))
@@ -52,14 +64,31 @@ def _template(parts: list[tuple]) -> Mesh:
     return Mesh.merge([box(c, z0, size, 0.0, m) for c, z0, size, m in parts])
 
 
-STREET_LIGHT = Mesh.merge([instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.11, 0.11, 8.0]])),
-                           _template([((1.0, 0.0), 7.8, (2.0, 0.12, 0.12), METAL),
-                                      ((1.9, 0.0), 7.6, (0.6, 0.3, 0.2), METAL)])])
-SIGNAL = Mesh.merge([instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.13, 0.13, 5.0]])),
-                     _template([((2.0, 0.0), 4.8, (4.0, 0.15, 0.15), METAL),
-                                ((3.6, 0.0), 3.9, (0.35, 0.35, 0.95), METAL)])])
-SIGN_POST = Mesh.merge([instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.04, 0.04, 2.6]])),
-                        _template([((0.0, 0.0), 1.9, (0.05, 0.75, 0.75), SIGN)])])
+STREET_LIGHT = Mesh.merge(
+    [
+        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.11, 0.11, 8.0]])),
+        _template(
+            [((1.0, 0.0), 7.8, (2.0, 0.12, 0.12), METAL), ((1.9, 0.0), 7.6, (0.6, 0.3, 0.2), METAL)]
+        ),
+    ]
+)
+SIGNAL = Mesh.merge(
+    [
+        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.13, 0.13, 5.0]])),
+        _template(
+            [
+                ((2.0, 0.0), 4.8, (4.0, 0.15, 0.15), METAL),
+                ((3.6, 0.0), 3.9, (0.35, 0.35, 0.95), METAL),
+            ]
+        ),
+    ]
+)
+SIGN_POST = Mesh.merge(
+    [
+        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.04, 0.04, 2.6]])),
+        _template([((0.0, 0.0), 1.9, (0.05, 0.75, 0.75), SIGN)]),
+    ]
+)
 FENCE_PANEL = _template([((0.0, 0.0), 0.0, (2.5, 0.05, 1.6), FENCE)])
 HEDGE = _template([((0.0, 0.0), 0.0, (2.5, 0.8, 1.0), FOLIAGE)])
 
@@ -101,7 +130,10 @@ class Street:
             side = self._trimmed(ri, 3.0, 0.5)
             if len(side) >= 2:
                 for sign in (1.0, -1.0):
-                    inner, outer = offset_line(side, sign * hw), offset_line(side, sign * (hw + net.sidewalk))
+                    inner, outer = (
+                        offset_line(side, sign * hw),
+                        offset_line(side, sign * (hw + net.sidewalk)),
+                    )
                     zi, zo = self._z(inner), self._z(outer)
                     a, b = (outer, inner) if sign > 0 else (inner, outer)
                     za, zb = (zo, zi) if sign > 0 else (zi, zo)
@@ -134,17 +166,26 @@ class Street:
         cum, t = arclength(centre), tangents(centre)
         left = np.stack([-t[:, 1], t[:, 0]], 1)
         solid = [-0.15, 0.15] if road.major else []
-        dashed = ([] if road.major else [0.0]) + [sg * k * net.lane_width
-                                                  for k in range(1, road.lanes) for sg in (1, -1)]
-        parts = [_ribbon(offset_line(centre, off + 0.06), offset_line(centre, off - 0.06),
-                         self._z(offset_line(centre, off + 0.06)) + MARK_LIFT,
-                         self._z(offset_line(centre, off - 0.06)) + MARK_LIFT, ROAD_MARKING)
-                 for off in solid]
+        dashed = ([] if road.major else [0.0]) + [
+            sg * k * net.lane_width for k in range(1, road.lanes) for sg in (1, -1)
+        ]
+        parts = [
+            _ribbon(
+                offset_line(centre, off + 0.06),
+                offset_line(centre, off - 0.06),
+                self._z(offset_line(centre, off + 0.06)) + MARK_LIFT,
+                self._z(offset_line(centre, off - 0.06)) + MARK_LIFT,
+                ROAD_MARKING,
+            )
+            for off in solid
+        ]
         starts = np.arange(0.0, cum[-1] - 3.0, 9.0)
         if dashed and len(starts):
             p0, p1 = point_at(centre, starts, cum), point_at(centre, starts + 3.0, cum)
             n = left[np.minimum(np.searchsorted(cum, starts + 1.5), len(cum) - 1)]
-            corners = [[p + n * (off + side) for p in (p0, p1)] for off in dashed for side in (0.06, -0.06)]
+            corners = [
+                [p + n * (off + side) for p in (p0, p1)] for off in dashed for side in (0.06, -0.06)
+            ]
             quads = [np.concatenate([c[j] for c in corners[s::2]]) for s in (0, 1) for j in (0, 1)]
             parts.append(_quads(quads, [self._z(q) + MARK_LIFT for q in quads], ROAD_MARKING))
         stops = []
@@ -152,15 +193,24 @@ class Street:
             if len(net.incident[road.v if direction > 0 else road.u]) >= 3:
                 p, tt = centre[end], t[end] * direction
                 across = -np.array([-tt[1], tt[0]]) * net.drive_side * road.lanes * net.lane_width
-                stops.append([p - tt * 0.2, p + tt * 0.2, p + across - tt * 0.2, p + across + tt * 0.2])
+                stops.append(
+                    [p - tt * 0.2, p + tt * 0.2, p + across - tt * 0.2, p + across + tt * 0.2]
+                )
         if stops:
             quads = [np.array([q[j] for q in stops]) for j in range(4)]
             parts.append(_quads(quads, [self._z(q) + MARK_LIFT for q in quads], ROAD_MARKING))
         return Mesh.merge(parts)
 
-    def _kerbside(self, spacing: float, offset_extra: float, roads: list[int], rng: np.random.Generator,
-                  jitter: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-        """Points along both kerbs of ``roads`` every ``spacing`` m, with the yaw facing the road."""
+    def _kerbside(
+        self,
+        spacing: float,
+        offset_extra: float,
+        roads: list[int],
+        rng: np.random.Generator,
+        jitter: float = 2.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Points along both kerbs of ``roads`` every ``spacing`` m,
+        with the yaw facing the road."""
         net = self.world.network
         xy, yaw = [], []
         for ri in roads:
@@ -173,7 +223,9 @@ class Street:
                 s = np.clip(s + rng.uniform(-jitter, jitter, len(s)), 0.0, cum[-1])
                 idx = np.minimum(np.searchsorted(cum, s), len(cum) - 1)
                 left = np.stack([-t[idx, 1], t[idx, 0]], 1)
-                xy.append(point_at(line, s, cum) + sign * left * (net.half_width(ri) + offset_extra))
+                xy.append(
+                    point_at(line, s, cum) + sign * left * (net.half_width(ri) + offset_extra)
+                )
                 yaw.append(np.arctan2(-sign * left[:, 1], -sign * left[:, 0]))  # x towards the road
         if not xy:
             return np.zeros((0, 2)), np.zeros(0)
@@ -201,7 +253,11 @@ class Street:
                 line = net.directed_line(ri, d)  # leaving the node
                 t = tangents(line[:3])[0]
                 kerb = np.array([-t[1], t[0]]) * net.drive_side  # the arriving traffic's kerb
-                p = net.nodes[node] + t * (net.radius[node] + 1.0) + kerb * (net.half_width(ri) + 0.8)
+                p = (
+                    net.nodes[node]
+                    + t * (net.radius[node] + 1.0)
+                    + kerb * (net.half_width(ri) + 0.8)
+                )
                 if net.roads[ri].major:
                     sig_xy.append(p)
                     sig_yaw.append(np.arctan2(-kerb[1], -kerb[0]))
@@ -226,8 +282,12 @@ class Street:
         ok = self.world.free(xy, self.occupied)
         yaw = yaw + np.pi / 2  # panels run along the street
         hedge = rng.random(len(xy)) < (0.5 if lay.ground == "grass" else 0.1)
-        return Mesh.merge([self._place(FENCE_PANEL, xy[ok & ~hedge], yaw[ok & ~hedge], 0.0),
-                           self._place(HEDGE, xy[ok & hedge], yaw[ok & hedge], 0.0)])
+        return Mesh.merge(
+            [
+                self._place(FENCE_PANEL, xy[ok & ~hedge], yaw[ok & ~hedge], 0.0),
+                self._place(HEDGE, xy[ok & hedge], yaw[ok & hedge], 0.0),
+            ]
+        )
 
     # ---- trees ----------------------------------------------------------------------------------
 
@@ -245,9 +305,13 @@ class Street:
         lift = np.concatenate([np.full(len(street_xy), KERB), np.zeros(len(park))])
         n = len(xy)
         return {
-            "xy": xy, "z": self._z(xy) + lift, "yaw": rng.uniform(0, 2 * np.pi, n),
-            "trunk_h": rng.uniform(1.8, 3.6, n), "trunk_r": rng.uniform(0.12, 0.3, n),
-            "crown": rng.uniform(1.4, 3.4, n), "aspect": rng.uniform(0.7, 1.4, n),
+            "xy": xy,
+            "z": self._z(xy) + lift,
+            "yaw": rng.uniform(0, 2 * np.pi, n),
+            "trunk_h": rng.uniform(1.8, 3.6, n),
+            "trunk_r": rng.uniform(0.12, 0.3, n),
+            "crown": rng.uniform(1.4, 3.4, n),
+            "aspect": rng.uniform(0.7, 1.4, n),
             "growth": rng.uniform(0.06, 0.25, n),
         }
 
@@ -259,8 +323,12 @@ class Street:
         r = t["crown"] * (1.0 + t["growth"] * frac)
         rz = r * t["aspect"]
         base = np.column_stack([t["xy"], t["z"]])
-        trunks = instances(TRUNK, base, t["yaw"], np.column_stack([t["trunk_r"], t["trunk_r"],
-                                                                    t["trunk_h"] + 0.5 * rz]))
+        trunks = instances(
+            TRUNK,
+            base,
+            t["yaw"],
+            np.column_stack([t["trunk_r"], t["trunk_r"], t["trunk_h"] + 0.5 * rz]),
+        )
         centre = base + np.column_stack([np.zeros((len(r), 2)), t["trunk_h"] + 0.8 * rz])
         crowns = instances(CROWN, centre, t["yaw"], np.column_stack([r, r, rz]))
         return Mesh.merge([trunks, crowns])
@@ -300,10 +368,16 @@ class Street:
         taken = rng.random(n) < self.world.layout.parked_occupancy
         model = rng.integers(len(PARKED_CARS), size=n)
         tan = np.column_stack([np.cos(yaw), np.sin(yaw)])
-        pos = xy + tan * rng.uniform(-0.5, 0.5, (n, 1)) + tan[:, ::-1] * [1, -1] * rng.uniform(-0.15, 0.15, (n, 1))
+        pos = (
+            xy
+            + tan * rng.uniform(-0.5, 0.5, (n, 1))
+            + tan[:, ::-1] * [1, -1] * rng.uniform(-0.15, 0.15, (n, 1))
+        )
         yaw = yaw + rng.normal(0.0, 0.03, n)
         parts = []
         for k, name in enumerate(PARKED_CARS):
             sel = taken & (model == k)
-            parts.append(instances(CARS[name].mesh, np.column_stack([pos[sel], self._z(pos[sel])]), yaw[sel]))
+            parts.append(
+                instances(CARS[name].mesh, np.column_stack([pos[sel], self._z(pos[sel])]), yaw[sel])
+            )
         return Mesh.merge(parts)

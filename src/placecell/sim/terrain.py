@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from placecell.sim.meshes import GRASS, SOIL, CONCRETE, Mesh, heightfield
+from placecell.sim.meshes import CONCRETE, GRASS, SOIL, Mesh, heightfield
 
 __all__ = ["Terrain"]
 
@@ -31,8 +31,9 @@ class Terrain:
     phase: np.ndarray
 
     @staticmethod
-    def random(amplitude: float, wavelength: tuple[float, float], rng: np.random.Generator,
-               waves: int = 4) -> Terrain:
+    def random(
+        amplitude: float, wavelength: tuple[float, float], rng: np.random.Generator, waves: int = 4
+    ) -> Terrain:
         lam = rng.uniform(*wavelength, waves)
         ang = rng.uniform(0.0, np.pi, waves)
         k = (2 * np.pi / lam)[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
@@ -49,8 +50,14 @@ class Terrain:
         arg = np.asarray(xy, dtype=np.float64) @ self.k.T + self.phase
         return (np.cos(arg) * self.amp) @ self.k
 
-    def mesh(self, extent: tuple[float, float], ground: str, rng: np.random.Generator,
-             pad: float = 80.0, step: float = 6.0) -> Mesh:
+    def mesh(
+        self,
+        extent: tuple[float, float],
+        ground: str,
+        rng: np.random.Generator,
+        pad: float = 80.0,
+        step: float = 6.0,
+    ) -> Mesh:
         """The bare ground around and under everything, ``pad`` metres beyond the map extent."""
         x0, y0 = -pad, -pad
         nx = int(np.ceil((extent[0] + 2 * pad) / step)) + 1

@@ -2,8 +2,8 @@
 
 Agents are spawned on the roads near the ego's path, move at constant speed along their lane
 through a junction, or along a sidewalk; a candidate whose path would ever overlap the ego's
-body is dropped, so the ego never drives through anyone (oncoming cars still pass close by). At each sweep
-:meth:`SceneTraffic.at` gives the dynamic mesh for the ray caster and the boxes that become
+body is dropped, so the ego never drives through anyone (oncoming cars still pass close by). At each
+sweep :meth:`SceneTraffic.at` gives the dynamic mesh for the ray caster and the boxes that become
 ``sample_annotation`` records.
 
 >>> from placecell.sim.profiles import get_profile
@@ -30,9 +30,9 @@ from placecell.sim.street import KERB
 
 __all__ = ["Agent", "AgentBox", "SceneTraffic"]
 
-NEAR_ROAD = 70.0       # roads this close to the ego's path get traffic
-VISIBLE = 80.0         # agents farther than this from the sensor are not meshed
-ANNOTATE = 50.0        # ... nor annotated (nuScenes annotates within about 50 m)
+NEAR_ROAD = 70.0  # roads this close to the ego's path get traffic
+VISIBLE = 80.0  # agents farther than this from the sensor are not meshed
+ANNOTATE = 50.0  # ... nor annotated (nuScenes annotates within about 50 m)
 TRAFFIC_MODELS = ("sedan", "sedan", "hatchback", "suv", "suv", "van", "truck", "bus")
 DENSITY = {"paved": (14, 22), "grass": (9, 12)}  # (cars, pedestrians) per scene by ground type
 
@@ -41,11 +41,11 @@ DENSITY = {"paved": (14, 22), "grass": (9, 12)}  # (cars, pedestrians) per scene
 class Agent:
     """A moving (or standing) road user: path, start arclength, speed and what it looks like."""
 
-    kind: str              # a CARS key or "pedestrian"
-    line: np.ndarray       # (P,2) path
+    kind: str  # a CARS key or "pedestrian"
+    line: np.ndarray  # (P,2) path
     s0: float
     speed: float
-    lift: float = 0.0      # pedestrians walk on the raised sidewalk
+    lift: float = 0.0  # pedestrians walk on the raised sidewalk
 
     def __post_init__(self) -> None:
         self.cum = arclength(self.line)
@@ -57,8 +57,9 @@ class Agent:
         present = (s <= self.cum[-1]) | (self.kind == "pedestrian")
         s = np.minimum(s, self.cum[-1])
         xy = point_at(self.line, s, self.cum)
-        d = (point_at(self.line, np.minimum(s + 0.5, self.cum[-1]), self.cum)
-             - point_at(self.line, np.maximum(s - 0.5, 0.0), self.cum))
+        d = point_at(self.line, np.minimum(s + 0.5, self.cum[-1]), self.cum) - point_at(
+            self.line, np.maximum(s - 0.5, 0.0), self.cum
+        )
         return xy, np.arctan2(d[:, 1], d[:, 0]), present
 
 
@@ -133,8 +134,10 @@ class SceneTraffic:
         nxt, ndir = options[int(rng.integers(len(options)))]
         nxt_line = net.lane_line(nxt, ndir, int(rng.integers(net.roads[nxt].lanes)))
         prev = legs[0]
-        legs += [net.connector(prev[-1], tangents(prev)[-1], nxt_line[0], tangents(nxt_line)[0]),
-                 nxt_line]
+        legs += [
+            net.connector(prev[-1], tangents(prev)[-1], nxt_line[0], tangents(nxt_line)[0]),
+            nxt_line,
+        ]
         line = np.vstack(legs)
         kind = str(rng.choice(TRAFFIC_MODELS))
         length = float(arclength(legs[0])[-1])
@@ -149,7 +152,9 @@ class SceneTraffic:
             return None
         side = float(rng.choice([-1.0, 1.0]))
         walk = point_at(r.line, np.linspace(a, b, max(int(b - a), 2)), cum)
-        walk = offset_line(walk, side * (net.half_width(road) + net.sidewalk * rng.uniform(0.3, 0.8)))
+        walk = offset_line(
+            walk, side * (net.half_width(road) + net.sidewalk * rng.uniform(0.3, 0.8))
+        )
         if rng.random() < 0.5:
             walk = walk[::-1]
         speed = 0.0 if rng.random() < 0.25 else float(rng.uniform(1.0, 1.6))
@@ -174,8 +179,11 @@ class SceneTraffic:
                 else:
                     l, w, h = CARS[agent.kind].size
                     cat = CARS[agent.kind].category
-                boxes.append(AgentBox(i, cat, np.array([xy[0], xy[1], z + h / 2]), (w, l, h), yaw,
-                                      agent.speed > 0))
+                boxes.append(
+                    AgentBox(
+                        i, cat, np.array([xy[0], xy[1], z + h / 2]), (w, l, h), yaw, agent.speed > 0
+                    )
+                )
         parts = []
         for kind, poses in groups.items():
             xy = np.array([p[0] for p in poses])

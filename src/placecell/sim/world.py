@@ -64,7 +64,8 @@ class World:
         return rng_for(self.seed, self.map_id, *parts)
 
     def _draw_dates(self, n: int) -> list[date]:
-        """``n`` log dates between the layout's first and last day, sorted (distinct if possible)."""
+        """``n`` log dates between the layout's first and last day, sorted
+        (distinct if possible)."""
         lay = self.layout
         days = (lay.last_date - lay.first_date).days + 1
         rng = self.rng("dates")
@@ -83,7 +84,8 @@ class World:
 
     @cached_property
     def keepout(self) -> tuple[np.ndarray, float]:
-        """(mask, resolution): 1 m cells covered by a road or its sidewalks (nothing is built there)."""
+        """(mask, resolution): 1 m cells covered by a road or its sidewalks
+        (nothing is built there)."""
         return self.road_mask(1.0, self.network.sidewalk), 1.0
 
     def road_mask(self, resolution: float, extra: float = 0.0) -> np.ndarray:
@@ -103,7 +105,12 @@ class World:
                     continue
                 pts = resample(road.line, resolution * 0.5)
                 ij = np.floor(pts[:, ::-1] / resolution).astype(np.int64)
-                ok = (ij[:, 0] >= 0) & (ij[:, 0] < shape[0]) & (ij[:, 1] >= 0) & (ij[:, 1] < shape[1])
+                ok = (
+                    (ij[:, 0] >= 0)
+                    & (ij[:, 0] < shape[0])
+                    & (ij[:, 1] >= 0)
+                    & (ij[:, 1] < shape[1])
+                )
                 centre[ij[ok, 0], ij[ok, 1]] = True
             dist = ndimage.distance_transform_edt(~centre) * resolution
             mask |= dist <= width + extra
@@ -118,8 +125,9 @@ class World:
         widths = np.array([net.half_width(i) for i in range(len(net.roads))])
         return cKDTree(np.vstack(pts)), ids, widths
 
-    def off_carriageway(self, xy: np.ndarray, margin: float = 0.3, skip_road: np.ndarray | None = None
-                        ) -> np.ndarray:
+    def off_carriageway(
+        self, xy: np.ndarray, margin: float = 0.3, skip_road: np.ndarray | None = None
+    ) -> np.ndarray:
         """Which (K,2) points lie off every road's carriageway (kerb to kerb, plus ``margin``);
         ``skip_road`` (K,) names a road to ignore per point (a parked car's own road)."""
         tree, ids, widths = self._centre_index
@@ -147,7 +155,12 @@ class World:
         """Which (K,2) points inside the map lie within ``distance`` m of a road or sidewalk."""
         dist = self.road_distance
         ij = np.floor(np.asarray(xy)[:, ::-1]).astype(np.int64)
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < dist.shape[0]) & (ij[:, 1] >= 0) & (ij[:, 1] < dist.shape[1])
+        inside = (
+            (ij[:, 0] >= 0)
+            & (ij[:, 0] < dist.shape[0])
+            & (ij[:, 1] >= 0)
+            & (ij[:, 1] < dist.shape[1])
+        )
         out = inside.copy()
         out[inside] = dist[ij[inside, 0], ij[inside, 1]] <= distance
         return out
@@ -157,7 +170,12 @@ class World:
         ``occupied``, a raster like :attr:`keepout`)."""
         mask, res = self.keepout
         ij = np.floor(np.asarray(xy)[:, ::-1] / res).astype(np.int64)
-        inside = (ij[:, 0] >= 0) & (ij[:, 0] < mask.shape[0]) & (ij[:, 1] >= 0) & (ij[:, 1] < mask.shape[1])
+        inside = (
+            (ij[:, 0] >= 0)
+            & (ij[:, 0] < mask.shape[0])
+            & (ij[:, 1] >= 0)
+            & (ij[:, 1] < mask.shape[1])
+        )
         out = inside.copy()
         out[inside] = ~mask[ij[inside, 0], ij[inside, 1]]
         if occupied is not None:
@@ -185,9 +203,11 @@ class World:
         if not 0 <= date_index < len(self.dates):
             raise IndexError(f"date_index {date_index} outside 0..{len(self.dates) - 1}")
         day = self.day(date_index)
-        return Mesh.merge([
-            self._base_mesh,
-            self.buildings.mesh(day),
-            self.street.trees_mesh(day / self.span_days),
-            self.street.parked_mesh(self.rng("parked", date_index)),
-        ])
+        return Mesh.merge(
+            [
+                self._base_mesh,
+                self.buildings.mesh(day),
+                self.street.trees_mesh(day / self.span_days),
+                self.street.parked_mesh(self.rng("parked", date_index)),
+            ]
+        )

@@ -8,7 +8,7 @@
 * :mod:`placecell.studies.compare` (+ ``compare_measure``, ``compare_report``) — encoder × objective ×
   seed against Scan Context: Recall, time to 95 %, seed spread, latency, radius curves;
 * :mod:`placecell.studies.holdout` (+ ``holdout_report``) — hold one map out, the all-maps model and
-  the ensembles of :mod:`placecell.ensemble`;
+  the ensembles of :mod:`placecell.evaluation.ensemble`;
 * :mod:`placecell.studies.cells` — cell size h × neighbour-mask radius r;
 * :mod:`placecell.studies.provenance` — the machine, software and command behind a table.
 

@@ -2,7 +2,7 @@
 
 The paper fixes h = 1 m and masks the 8 neighbouring cells (r = 1) and leaves the choice open
 ("the effect of the choice of the cell size … was not studied"); CosPlace uses 10 m cells. Each
-(h, r) is one run of :func:`placecell.train.train` (``data.cell_size=h``,
+(h, r) is one run of :func:`placecell.training.loop.train` (``data.cell_size=h``,
 ``loss.neighbour_radius=r``) in the study folder, evaluated once on its ``last.pt``; the grid
 machinery (resume, failures, a table rewritten after each run) is :mod:`placecell.studies.sweep`'s.
 
@@ -28,25 +28,28 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from placecell import __version__
-from placecell import metrics as M
-from placecell.config import Config, ConfigError
-from placecell.data.record import DataError
+from placecell.config import Config
+from placecell.errors import ConfigError, DataError
+from placecell.evaluation import metrics as M
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.studies.runner import EVAL_FOLDER, read_json
-from placecell.studies.sweep import duration, map_order, point_configs, point_entry, run_grid
+from placecell.studies.sweep import point_configs, point_entry, run_grid
+from placecell.tables import duration, fmt, map_order, markdown_table
 
 RADII = (2.0, 18.0)  # the paper's proposal and its (LCPR's) radius
 GRIDS = ("cross", "full")
-HINT = ("use --cell-sizes and --radii (the cross grid's centre is the config's data.cell_size and "
-        "loss.neighbour_radius) and --dataroot instead")
+HINT = (
+    "use --cell-sizes and --radii (the cross grid's centre is the config's data.cell_size and "
+    "loss.neighbour_radius) and --dataroot instead"
+)
 CAPTION = (
     "R@1 / R@1 %: exact-pose distance from the query to the retrieved database scan; at radius R the "
     "{qset} queries scored are those with a database scan (exact pose) within R — the same queries for "
@@ -73,17 +76,25 @@ class CellPoint:
         return [f"data.cell_size={self.cell_size:g}", f"loss.neighbour_radius={self.radius}"]
 
 
-def plan(cell_sizes: Sequence[float], radii: Sequence[int], grid: str = "cross",
-         centre: tuple[float, int] = (1.0, 1)) -> list[CellPoint]:
+def plan(
+    cell_sizes: Sequence[float],
+    radii: Sequence[int],
+    grid: str = "cross",
+    centre: tuple[float, int] = (1.0, 1),
+) -> list[CellPoint]:
     """The study's points sorted by (h, r): ``full`` = every pair; ``cross`` = every h at the centre's r
     plus every r at the centre's h (the paper's h = 1 m, r = 1: 7 runs for 5 sizes and 3 radii)."""
     if grid not in GRIDS:
-        raise ConfigError("--grid", f"expected one of {', '.join(GRIDS)}, got {grid!r}", "e.g. --grid cross")
+        raise ConfigError(
+            "--grid", f"expected one of {', '.join(GRIDS)}, got {grid!r}", "e.g. --grid cross"
+        )
     if grid == "full":
         pairs = itertools.product(cell_sizes, radii)
     else:
         pairs = [*((h, centre[1]) for h in cell_sizes), *((centre[0], r) for r in radii)]
-    return sorted({CellPoint(float(h), int(r)) for h, r in pairs}, key=lambda p: (p.cell_size, p.radius))
+    return sorted(
+        {CellPoint(float(h), int(r)) for h, r in pairs}, key=lambda p: (p.cell_size, p.radius)
+    )
 
 
 def parse_floats(text: str, option: str) -> list[float]:
@@ -93,8 +104,11 @@ def parse_floats(text: str, option: str) -> list[float]:
     except ValueError:
         values = []
     if not values or not all(np.isfinite(v) and v > 0 for v in values):
-        raise ConfigError(option, f"expected a comma-separated list of positive numbers, got {text!r}",
-                          f"e.g. {option} 0.5,1,2,5,10")
+        raise ConfigError(
+            option,
+            f"expected a comma-separated list of positive numbers, got {text!r}",
+            f"e.g. {option} 0.5,1,2,5,10",
+        )
     return values
 
 
@@ -102,14 +116,18 @@ def check_radii(cfg: Config, source: str) -> None:
     """The table needs Recall at 2 m and 18 m: refuse a config whose eval.radii lack them."""
     missing = [r for r in RADII if r not in [float(x) for x in cfg.eval.radii]]
     if missing:
-        raise ConfigError(source, f"eval.radii {cfg.eval.radii} lack {', '.join(f'{r:g}' for r in missing)} m, "
-                          "which the cell-size table reports", "keep the default eval.radii [2, 5, 9, 18, 25]")
+        raise ConfigError(
+            source,
+            f"eval.radii {cfg.eval.radii} lack {', '.join(f'{r:g}' for r in missing)} m, "
+            "which the cell-size table reports",
+            "keep the default eval.radii [2, 5, 9, 18, 25]",
+        )
 
 
 def census(cfg: Config, cell_sizes: Sequence[float], query_set: str = "val") -> dict[str, Any]:
     """Per cell size (key ``f"{h:g}"``): classes, training scans, queries and matched queries per map and in all."""
     from placecell.data import open_dataset
-    from placecell.protocols import make_split
+    from placecell.places.protocols import make_split
 
     d = cfg.data
     records = open_dataset(d.dataroot).records
@@ -119,11 +137,18 @@ def census(cfg: Config, cell_sizes: Sequence[float], query_set: str = "val") -> 
         cells = split.classes.cells
         names = list(split.classes.map_names)
         maps = split.eval_maps()
-        per = {m: {"classes": int(np.sum(cells[:, 2] == names.index(m))) if m in names else 0,
-                   "train_scans": len(split.maps[m].train),
-                   "queries": len(split.queries(m, query_set, matched=None)),
-                   "matched": len(split.queries(m, query_set, matched=True))} for m in maps}
-        total = {k: int(sum(v[k] for v in per.values())) for k in ("train_scans", "queries", "matched")}
+        per = {
+            m: {
+                "classes": int(np.sum(cells[:, 2] == names.index(m))) if m in names else 0,
+                "train_scans": len(split.maps[m].train),
+                "queries": len(split.queries(m, query_set, matched=None)),
+                "matched": len(split.queries(m, query_set, matched=True)),
+            }
+            for m in maps
+        }
+        total = {
+            k: int(sum(v[k] for v in per.values())) for k in ("train_scans", "queries", "matched")
+        }
         out[f"{h:g}"] = {"maps": per, "all": {"classes": split.classes.num_classes, **total}}
     return out
 
@@ -133,11 +158,18 @@ def score_run(csv_path: Path, query_set: str, radii: Sequence[float] = RADII) ->
     try:
         ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
     except (OSError, ValueError) as exc:
-        raise DataError(csv_path, f"cannot read the retrievals ({exc})", "delete the run's eval-last folder to redo it") from None
+        raise DataError(
+            csv_path,
+            f"cannot read the retrievals ({exc})",
+            "delete the run's eval-last folder to redo it",
+        ) from None
     missing = [r for r in radii if r not in ret.radii]
     if missing:
-        raise DataError(csv_path, f"no {', '.join(f'{r:g}' for r in missing)} m radius (it has {list(ret.radii)})",
-                        "re-evaluate the run with the default eval.radii")
+        raise DataError(
+            csv_path,
+            f"no {', '.join(f'{r:g}' for r in missing)} m radius (it has {list(ret.radii)})",
+            "re-evaluate the run with the default eval.radii",
+        )
     sub = ret.subset(np.array([s == query_set for s in ret.query_set], dtype=bool))
     if not len(sub):
         raise DataError(csv_path, f"no {query_set!r} queries", "pick --query-set val or test")
@@ -166,45 +198,91 @@ def _finite(v: Any) -> float | None:
     return None if v is None or not np.isfinite(v) else float(v)
 
 
-def run_cells(config: Path | str | None, dataroot: Path | str, points: Sequence[CellPoint], out: Path,
-              overrides: Sequence[str] = (), *, query_set: str = "val", grid: str = "cross",
-              command: str | None = None) -> dict[str, Any]:
+def run_cells(
+    config: Path | str | None,
+    dataroot: Path | str,
+    points: Sequence[CellPoint],
+    out: Path,
+    overrides: Sequence[str] = (),
+    *,
+    query_set: str = "val",
+    grid: str = "cross",
+    command: str | None = None,
+) -> dict[str, Any]:
     """Train and evaluate every point not done yet; returns (and writes) cells.json's content, cells.md, cells.png."""
     out = Path(out)
     if not points:
-        raise ConfigError(out, "the study has no configurations", "give --cell-sizes and --radii values")
+        raise ConfigError(
+            out, "the study has no configurations", "give --cell-sizes and --radii values"
+        )
     if query_set not in ("val", "test"):
-        raise ConfigError("--query-set", f"expected val or test, got {query_set!r}", "e.g. --query-set val")
+        raise ConfigError(
+            "--query-set", f"expected val or test, got {query_set!r}", "e.g. --query-set val"
+        )
     cfgs = point_configs(config, dataroot, points, overrides, hint=HINT, study="cell-size study")
     check_radii(cfgs[0], f"{config or 'the defaults'} with overrides")
-    header = {"command": command or provenance.command_line(), "machine": provenance.machine(),
-              "config": str(config) if config is not None else None, "dataroot": str(Path(dataroot).resolve()),
-              "overrides": list(overrides), "query_set": query_set, "grid": grid,
-              "census": census(cfgs[0], [p.cell_size for p in points], query_set)}
-    run_grid(points, cfgs, out, lambda actions, errors: write_cells(collect(out, points, header, actions, errors), out))
+    header = {
+        "command": command or provenance.command_line(),
+        "machine": provenance.machine(),
+        "config": str(config) if config is not None else None,
+        "dataroot": str(Path(dataroot).resolve()),
+        "overrides": list(overrides),
+        "query_set": query_set,
+        "grid": grid,
+        "census": census(cfgs[0], [p.cell_size for p in points], query_set),
+    }
+    run_grid(
+        points,
+        cfgs,
+        out,
+        lambda actions, errors: write_cells(collect(out, points, header, actions, errors), out),
+    )
     return read_json(out / "cells.json")
 
 
-def collect(out: Path, points: Sequence[CellPoint], header: dict[str, Any], actions: dict[str, str] | None = None,
-            errors: dict[str, str] | None = None) -> dict[str, Any]:
+def collect(
+    out: Path,
+    points: Sequence[CellPoint],
+    header: dict[str, Any],
+    actions: dict[str, str] | None = None,
+    errors: dict[str, str] | None = None,
+) -> dict[str, Any]:
     """The study's result from the files in ``out``: per point its training numbers and both scorings."""
     entries = []
     for p in points:
-        state, run = point_entry(out, p.name, (actions or {}).get(p.name), (errors or {}).get(p.name))
-        entry: dict[str, Any] = {"name": p.name, "cell_size": p.cell_size, "radius": p.radius, **state,
-                                 "census": header["census"][f"{p.cell_size:g}"]}
+        state, run = point_entry(
+            out, p.name, (actions or {}).get(p.name), (errors or {}).get(p.name)
+        )
+        entry: dict[str, Any] = {
+            "name": p.name,
+            "cell_size": p.cell_size,
+            "radius": p.radius,
+            **state,
+            "census": header["census"][f"{p.cell_size:g}"],
+        }
         if run is not None:
             entry["train_s"] = train_seconds(run.metrics_json, entry.get("training") or {})
             ev_path = run.root / EVAL_FOLDER / "metrics.json"
             ev = read_json(ev_path)
-            entry.update(eval_file=str(ev_path), retrievals_file=str(run.root / EVAL_FOLDER / "retrievals.csv"),
-                         num_classes=ev["num_classes"], eval_s=float(sum(ev.get("timing", {}).values())),
-                         **score_run(run.root / EVAL_FOLDER / "retrievals.csv", header["query_set"]))
+            entry.update(
+                eval_file=str(ev_path),
+                retrievals_file=str(run.root / EVAL_FOLDER / "retrievals.csv"),
+                num_classes=ev["num_classes"],
+                eval_s=float(sum(ev.get("timing", {}).values())),
+                **score_run(run.root / EVAL_FOLDER / "retrievals.csv", header["query_set"]),
+            )
         entries.append(entry)
     maps = sorted({m for c in header["census"].values() for m in c["maps"]}, key=map_order)
-    return {"format": "placecell-cells", "version": 1, "placecell_version": __version__,
-            "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"), **header,
-            "radii": list(RADII), "maps": maps, "entries": entries}
+    return {
+        "format": "placecell-cells",
+        "version": 1,
+        "placecell_version": __version__,
+        "updated": datetime.now(UTC).isoformat(timespec="seconds"),
+        **header,
+        "radii": list(RADII),
+        "maps": maps,
+        "entries": entries,
+    }
 
 
 def train_seconds(metrics_json: Path, training: dict[str, Any]) -> float | None:
@@ -215,26 +293,48 @@ def train_seconds(metrics_json: Path, training: dict[str, Any]) -> float | None:
 
 
 # the table --------------------------------------------------------------------------------------
-METRIC_ROWS = (("pose", "2", "recall@1", "R@1 2 m"), ("pose", "18", "recall@1", "R@1 18 m"),
-               ("pose", "18", "recall@1%db", "R@1 % 18 m"), ("cell", "2", "recall@1", "paper R@1 2 m"),
-               ("cell", "18", "recall@1", "paper R@1 18 m"))
+METRIC_ROWS = (
+    ("pose", "2", "recall@1", "R@1 2 m"),
+    ("pose", "18", "recall@1", "R@1 18 m"),
+    ("pose", "18", "recall@1%db", "R@1 % 18 m"),
+    ("cell", "2", "recall@1", "paper R@1 2 m"),
+    ("cell", "18", "recall@1", "paper R@1 18 m"),
+)
 
 
 def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     """Per (h, r) a row group: the metrics of METRIC_ROWS per map and their mean, plus the run's size and cost."""
     maps = result["maps"]
-    columns = ["h (m)", "r", "classes", "scans/class", "matched queries", "train time", "metric", *maps, "mean",
-               "status"]
+    columns = [
+        "h (m)",
+        "r",
+        "classes",
+        "scans/class",
+        "matched queries",
+        "train time",
+        "metric",
+        *maps,
+        "mean",
+        "status",
+    ]
     rows: list[list[Any]] = []
     for e in result["entries"]:
         c = e["census"]["all"]
         matched = f"{c['matched']} of {c['queries']}"
         status = e["status"] if e["status"] != "failed" else f"failed: {e.get('error', '')}"[:80]
-        head = [f"{e['cell_size']:g}", e["radius"], c["classes"], f"{c['train_scans'] / max(c['classes'], 1):.2f}",
-                matched, duration(e.get("train_s"))]
+        head = [
+            f"{e['cell_size']:g}",
+            e["radius"],
+            c["classes"],
+            f"{c['train_scans'] / max(c['classes'], 1):.2f}",
+            matched,
+            duration(e.get("train_s")),
+        ]
         for j, (view, rk, key, label) in enumerate(METRIC_ROWS):
             values = [(e.get(view, {}).get(rk, {}).get(key) or {}).get(m) for m in [*maps, "mean"]]
-            rows.append([*(head if j == 0 else [""] * len(head)), label, *values, status if j == 0 else ""])
+            rows.append(
+                [*(head if j == 0 else [""] * len(head)), label, *values, status if j == 0 else ""]
+            )
     return columns, rows
 
 
@@ -244,18 +344,19 @@ def scored_queries(result: dict[str, Any]) -> dict[str, dict[str, int]]:
     return {rk: done["pose"][rk]["n_queries"] for rk in done["pose"]} if done else {}
 
 
-def _cell(v: Any) -> str:
-    return "" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
-
-
 def render_markdown(result: dict[str, Any]) -> str:
     """cells.md: provenance lines, what each column means, then the table (pipes escaped)."""
     columns, rows = table(result)
     done = sum(e["status"] == "done" for e in result["entries"])
-    counts = "; ".join(f"{rk} m: " + ", ".join(f"{m} {q[m]}" for m in result["maps"] if m in q) + f", all {q['mean']}"
-                       for rk, q in scored_queries(result).items())
+    counts = "; ".join(
+        f"{rk} m: "
+        + ", ".join(f"{m} {q[m]}" for m in result["maps"] if m in q)
+        + f", all {q['mean']}"
+        for rk, q in scored_queries(result).items()
+    )
     lines = [
-        "# placecell cell-size study (grid cell size h × neighbour-mask radius r)", "",
+        "# placecell cell-size study (grid cell size h × neighbour-mask radius r)",
+        "",
         f"- command: `{result['command']}`",
         f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
         f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}; grid {result['grid']}",
@@ -266,12 +367,19 @@ def render_markdown(result: dict[str, Any]) -> str:
         "- classes, scans/class and matched queries: the split at that h (all maps); train time: the training "
         "loop's wall time (no validation, no checkpoints)",
         f"- machine: {provenance.describe(result['machine'])}",
-        f"- numbers recomputed from each run's `eval-last/retrievals.csv`; updated {result['updated']}", "",
-        "| " + " | ".join(columns) + " |",
-        "|" + "|".join("---" if c in ("matched queries", "metric", "status") else "---:" for c in columns) + "|",
+        f"- numbers recomputed from each run's `eval-last/retrievals.csv`; updated {result['updated']}",
+        "",
+        *markdown_table(columns, rows, align=_align, cell=_cell),
     ]
-    lines += ["| " + " | ".join(_cell(v).replace("|", "\\|") for v in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def _align(column: str) -> str:
+    return "l" if column in ("matched queries", "metric", "status") else "r"
+
+
+def _cell(v: Any) -> str:
+    return fmt(v, missing="", thousands=False)
 
 
 def plot(result: dict[str, Any], path: Path) -> Path:
@@ -281,19 +389,38 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from placecell.plots import save_figure
+    from placecell.evaluation.plots import save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110, sharey=True)
     done = [e for e in result["entries"] if e["status"] == "done"]
     nan = lambda v: np.nan if v is None else v  # noqa: E731 - a run with no scored query
     for ax, rk in zip(axes, ("2", "18")):
         for i, r in enumerate(sorted({e["radius"] for e in done})):
-            pts = sorted((e["cell_size"], e["pose"][rk]["recall@1"]["mean"], e["cell"][rk]["recall@1"]["mean"])
-                         for e in done if e["radius"] == r)
+            pts = sorted(
+                (
+                    e["cell_size"],
+                    e["pose"][rk]["recall@1"]["mean"],
+                    e["cell"][rk]["recall@1"]["mean"],
+                )
+                for e in done
+                if e["radius"] == r
+            )
             hs = [p[0] for p in pts]
-            ax.plot(hs, [nan(p[1]) for p in pts], marker="o", color=f"C{i}", label=f"r = {r} (exact pose)")
-            ax.plot(hs, [nan(p[2]) for p in pts], marker="x", linestyle=":", color=f"C{i}",
-                    label=f"r = {r} (paper: cell centre)")
+            ax.plot(
+                hs,
+                [nan(p[1]) for p in pts],
+                marker="o",
+                color=f"C{i}",
+                label=f"r = {r} (exact pose)",
+            )
+            ax.plot(
+                hs,
+                [nan(p[2]) for p in pts],
+                marker="x",
+                linestyle=":",
+                color=f"C{i}",
+                label=f"r = {r} (paper: cell centre)",
+            )
         ax.set_xscale("log")
         sizes = sorted({e["cell_size"] for e in done})
         ax.set_xticks(sizes, [f"{h:g}" for h in sizes])
@@ -305,7 +432,9 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="best")
         else:
-            ax.text(0.5, 0.5, "no finished runs yet", ha="center", va="center", transform=ax.transAxes)
+            ax.text(
+                0.5, 0.5, "no finished runs yet", ha="center", va="center", transform=ax.transAxes
+            )
     axes[0].set_ylabel("Recall@1")
     fig.tight_layout()
     return save_figure(plt, fig, path)

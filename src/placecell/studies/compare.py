@@ -35,12 +35,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args
 
-from placecell.config import Config, ConfigError, TrainConfig, load_config
-from placecell.data.record import DataError
-from placecell.models import ModelConfig
-from placecell.report import info, warn
+from placecell.config import Config, ModelConfig, TrainConfig, load_config
+from placecell.console import info, warn
+from placecell.errors import ConfigError, DataError, PlacecellError
 from placecell.runs import RunDir, atomic_write_json
 from placecell.studies import provenance
+from placecell.studies.compare_collect import SCAN_CONTEXT, collect
 from placecell.studies.compare_measure import (
     LATENCY_FILE,
     evaluate_snapshots,
@@ -48,8 +48,15 @@ from placecell.studies.compare_measure import (
     read_snapshots,
     scan_context_latency,
 )
-from placecell.studies.compare_report import SCAN_CONTEXT, collect, write_compare
-from placecell.studies.runner import EVAL_FOLDER, StudyRun, ensure_run, eval_device, read_json, run_folders
+from placecell.studies.compare_report import write_compare
+from placecell.studies.runner import (
+    EVAL_FOLDER,
+    StudyRun,
+    ensure_run,
+    eval_device,
+    read_json,
+    run_folders,
+)
 
 ENCODERS = tuple(get_args(ModelConfig.model_fields["encoder"].annotation))
 OBJECTIVES = tuple(get_args(TrainConfig.model_fields["objective"].annotation))
@@ -77,12 +84,22 @@ class ComparePoint:
         return f"{self.method}-seed{self.seed}"
 
     def overrides(self) -> list[str]:
-        return [f"model.encoder={self.encoder}", *ENCODER_OVERRIDES.get(self.encoder, []),
-                f"train.objective={self.objective}", f"train.seed={self.seed}"]
+        return [
+            f"model.encoder={self.encoder}",
+            *ENCODER_OVERRIDES.get(self.encoder, []),
+            f"train.objective={self.objective}",
+            f"train.seed={self.seed}",
+        ]
 
 
-SET_KEYS = ("data.dataroot", "model.encoder", "train.objective", "train.seed", "train.max_minutes",
-            "train.snapshot_every")
+SET_KEYS = (
+    "data.dataroot",
+    "model.encoder",
+    "train.objective",
+    "train.seed",
+    "train.max_minutes",
+    "train.snapshot_every",
+)
 
 
 def parse_names(text: str, allowed: Sequence[str], option: str) -> list[str]:
@@ -90,25 +107,43 @@ def parse_names(text: str, allowed: Sequence[str], option: str) -> list[str]:
     names = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
     bad = [n for n in names if n not in allowed]
     if not names or bad:
-        raise ConfigError(option, f"unknown {', '.join(map(repr, bad)) or 'empty list'}", f"choose from {', '.join(allowed)}")
+        raise ConfigError(
+            option,
+            f"unknown {', '.join(map(repr, bad)) or 'empty list'}",
+            f"choose from {', '.join(allowed)}",
+        )
     return names
 
 
-def plan(encoders: Sequence[str], objectives: Sequence[str], seeds: Sequence[int]) -> list[ComparePoint]:
+def plan(
+    encoders: Sequence[str], objectives: Sequence[str], seeds: Sequence[int]
+) -> list[ComparePoint]:
     """Every run, seed outermost: a killed compare has a whole comparison on its first seed early."""
-    return list(dict.fromkeys(ComparePoint(e, o, s) for s in seeds for e in encoders for o in objectives))
+    return list(
+        dict.fromkeys(ComparePoint(e, o, s) for s in seeds for e in encoders for o in objectives)
+    )
 
 
-def point_configs(config: Path | str | None, contrastive_config: Path | str | None, dataroot: Path | str,
-                  points: Sequence[ComparePoint], overrides: Sequence[str] = (),
-                  budget_minutes: float | None = None) -> list[Config]:
+def point_configs(
+    config: Path | str | None,
+    contrastive_config: Path | str | None,
+    dataroot: Path | str,
+    points: Sequence[ComparePoint],
+    overrides: Sequence[str] = (),
+    budget_minutes: float | None = None,
+) -> list[Config]:
     """Every run's config, all checked before training; the contrastive section comes from ``contrastive_config``."""
     for item in overrides:
         if item.partition("=")[0].strip() in SET_KEYS:
-            raise ConfigError(f"override {item!r}", "bench compare sets this key itself",
-                              "use --dataroot/--world, --encoders, --objectives, --seeds (train.seed in the config "
-                              "is the first seed), --budget-minutes and --snapshots instead")
-    section = load_config(contrastive_config).contrastive if contrastive_config is not None else None
+            raise ConfigError(
+                f"override {item!r}",
+                "bench compare sets this key itself",
+                "use --dataroot/--world, --encoders, --objectives, --seeds (train.seed in the config "
+                "is the first seed), --budget-minutes and --snapshots instead",
+            )
+    section = (
+        load_config(contrastive_config).contrastive if contrastive_config is not None else None
+    )
     root = Path(dataroot).resolve()  # stored configs compare equal from any working folder
     budget = [f"train.max_minutes={float(budget_minutes)}"] if budget_minutes else []
     cfgs = []
@@ -135,20 +170,32 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
     if cfg.train.max_steps:
         planned = min(planned, cfg.train.max_steps)
     snaps = read_snapshots(run.root)
-    rate = snaps[-1]["step"] / snaps[-1]["train_seconds"] if snaps and snaps[-1]["train_seconds"] > 0 else None
+    rate = (
+        snaps[-1]["step"] / snaps[-1]["train_seconds"]
+        if snaps and snaps[-1]["train_seconds"] > 0
+        else None
+    )
     budget = cfg.train.max_minutes
     if budget and rate:
         planned = min(planned, max(int(rate * budget * 60), 1))
     every = max(math.ceil(planned / max(snapshots, 1)), 1)
-    atomic_write_json(path, {"snapshot_every": every, "planned_steps": planned, "snapshots": snapshots,
-                             "steps_per_epoch": metrics["steps_per_epoch"], "pilot_steps_per_s": rate,
-                             "max_minutes": budget})
+    atomic_write_json(
+        path,
+        {
+            "snapshot_every": every,
+            "planned_steps": planned,
+            "snapshots": snapshots,
+            "steps_per_epoch": metrics["steps_per_epoch"],
+            "pilot_steps_per_s": rate,
+            "max_minutes": budget,
+        },
+    )
     return every
 
 
 def ensure_point(cfg: Config, out: Path, name: str, snapshots: int) -> StudyRun:
     """Pilot (when the configuration has no run yet), choose the snapshot interval, then train to the end and evaluate."""
-    from placecell.train import train
+    from placecell.training.loop import train
 
     folders = run_folders(out, name)
     piloted = not folders or not RunDir(folders[0]).last.is_file()
@@ -173,9 +220,9 @@ def ensure_point(cfg: Config, out: Path, name: str, snapshots: int) -> StudyRun:
 
 def ensure_scan_context(cfg: Config, out: Path, *, latency_queries: int) -> Path:
     """Scan Context on the base config's split and eval settings in ``<out>/scan-context/`` (once), with its latency."""
-    from placecell.baselines.evaluate_sc import evaluate_scan_context
     from placecell.data import open_dataset
-    from placecell.protocols import make_split
+    from placecell.evaluation.scan_context import evaluate_scan_context
+    from placecell.places.protocols import make_split
 
     folder = out / SCAN_CONTEXT
     if (folder / "metrics.json").is_file() and (folder / LATENCY_FILE).is_file():
@@ -186,15 +233,32 @@ def ensure_scan_context(cfg: Config, out: Path, *, latency_queries: int) -> Path
     if not (folder / "metrics.json").is_file():
         info("Scan Context: evaluating (training-free)")
         evaluate_scan_context(dataset, split, cfg.eval, folder, workers=cfg.train.workers)
-    scan_context_latency(dataset, split, folder / LATENCY_FILE, ks=cfg.eval.ks, n_queries=latency_queries,
-                         workers=cfg.train.workers)
+    scan_context_latency(
+        dataset,
+        split,
+        folder / LATENCY_FILE,
+        ks=cfg.eval.ks,
+        n_queries=latency_queries,
+        workers=cfg.train.workers,
+    )
     return folder
 
 
-def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequence[ComparePoint], out: Path,
-                overrides: Sequence[str] = (), *, contrastive_config: Path | str | None = None,
-                budget_minutes: float | None = None, snapshots: int = 4, scan_context: bool = True,
-                latency_queries: int = 200, command: str | None = None, snapshot_evals: bool = True) -> dict[str, Any]:
+def run_compare(
+    config: Path | str | None,
+    dataroot: Path | str,
+    points: Sequence[ComparePoint],
+    out: Path,
+    overrides: Sequence[str] = (),
+    *,
+    contrastive_config: Path | str | None = None,
+    budget_minutes: float | None = None,
+    snapshots: int = 4,
+    scan_context: bool = True,
+    latency_queries: int = 200,
+    command: str | None = None,
+    snapshot_evals: bool = True,
+) -> dict[str, Any]:
     """Run (or finish) the whole comparison in ``out``; returns (and writes) compare.json's content.
 
     A run that fails with an error other than a data / config problem is recorded as failed and
@@ -204,24 +268,37 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
     """
     out = Path(out)
     if not points and not scan_context:
-        raise ConfigError(out, "nothing to compare", "give --encoders and --objectives, or --scan-context")
+        raise ConfigError(
+            out, "nothing to compare", "give --encoders and --objectives, or --scan-context"
+        )
     cfgs = point_configs(config, contrastive_config, dataroot, points, overrides, budget_minutes)
-    base = cfgs[0] if cfgs else load_config(config, [f"data.dataroot={Path(dataroot).resolve()}", *overrides])
+    base = (
+        cfgs[0]
+        if cfgs
+        else load_config(config, [f"data.dataroot={Path(dataroot).resolve()}", *overrides])
+    )
     out.mkdir(parents=True, exist_ok=True)
-    header = {"command": command or provenance.command_line(), "machine": provenance.machine(),
-              "config": str(config) if config is not None else None,
-              "contrastive_config": str(contrastive_config) if contrastive_config is not None else None,
-              "dataroot": str(Path(dataroot).resolve()), "overrides": list(overrides),
-              "budget_minutes": budget_minutes, "snapshots": snapshots, "scan_context": scan_context,
-              "latency_queries": latency_queries, "pilot_steps": PILOT_STEPS,
-              "snapshot_evals": snapshot_evals}
+    header = {
+        "command": command or provenance.command_line(),
+        "machine": provenance.machine(),
+        "config": str(config) if config is not None else None,
+        "contrastive_config": str(contrastive_config) if contrastive_config is not None else None,
+        "dataroot": str(Path(dataroot).resolve()),
+        "overrides": list(overrides),
+        "budget_minutes": budget_minutes,
+        "snapshots": snapshots,
+        "scan_context": scan_context,
+        "latency_queries": latency_queries,
+        "pilot_steps": PILOT_STEPS,
+        "snapshot_evals": snapshot_evals,
+    }
     actions: dict[str, str] = {}
     errors: dict[str, str] = {}
 
     def attempt(name: str, job: Any) -> None:
         try:
             job()
-        except DataError:
+        except PlacecellError:
             raise
         except Exception as exc:  # noqa: BLE001 - one broken run must not lose the rest of the study
             errors[name] = f"{type(exc).__name__}: {exc}"
@@ -229,7 +306,9 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
         write_compare(collect(out, points, header, actions, errors), out)
 
     if scan_context:
-        attempt(SCAN_CONTEXT, lambda: ensure_scan_context(base, out, latency_queries=latency_queries))
+        attempt(
+            SCAN_CONTEXT, lambda: ensure_scan_context(base, out, latency_queries=latency_queries)
+        )
     for i, (point, cfg) in enumerate(zip(points, cfgs), 1):
         info(f"[{i}/{len(points)}] {point.name}")
 
@@ -238,11 +317,16 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
             actions[point.name] = done.action
             steps = read_json(RunDir(done.run_dir).metrics_json)["steps"]
             if snapshot_evals:
-                evaluate_snapshots(done.run_dir, CURVE_RADII, device=eval_device(cfg), workers=cfg.train.workers,
-                                   final=(int(steps), done.eval_json))
+                evaluate_snapshots(
+                    done.run_dir,
+                    CURVE_RADII,
+                    device=eval_device(cfg),
+                    workers=cfg.train.workers,
+                    final=(int(steps), done.eval_json),
+                )
 
         attempt(point.name, job)
-    from placecell.evaluate import INDEX_FOLDER
+    from placecell.evaluation.evaluate import INDEX_FOLDER
 
     firsts: dict[str, tuple[ComparePoint, Config]] = {}
     for point, cfg in zip(points, cfgs):
@@ -251,7 +335,16 @@ def run_compare(config: Path | str | None, dataroot: Path | str, points: Sequenc
         if point.name not in actions:  # failed
             continue
         run = RunDir(run_folders(out, point.name)[0])
-        attempt(f"{method} latency", lambda run=run, cfg=cfg: model_latency(
-            run.last, run.root / LATENCY_FILE, n_queries=latency_queries, device=eval_device(cfg),
-            workers=cfg.train.workers, threads=cfg.train.threads, index_dir=run.root / EVAL_FOLDER / INDEX_FOLDER))
+        attempt(
+            f"{method} latency",
+            lambda run=run, cfg=cfg: model_latency(
+                run.last,
+                run.root / LATENCY_FILE,
+                n_queries=latency_queries,
+                device=eval_device(cfg),
+                workers=cfg.train.workers,
+                threads=cfg.train.threads,
+                index_dir=run.root / EVAL_FOLDER / INDEX_FOLDER,
+            ),
+        )
     return read_json(out / "compare.json")

@@ -2,7 +2,7 @@
 
 * :func:`evaluate_snapshots` scores every training snapshot (``<run>/snapshots.jsonl``, written by
   ``train.snapshot_every``) on the val queries against the full database — the same embeddings and
-  retrieval as :func:`placecell.evaluate.quick_recall` — and caches each result as
+  retrieval as :func:`placecell.evaluation.evaluate.quick_recall` — and caches each result as
   ``<run>/eval-snapshots/step-<N>.json``, skipped when it is newer than its checkpoint (the final
   snapshot, the model of ``last.pt``, is read from the run's full evaluation instead);
 * :func:`time_to_fraction` reads the curve: the training seconds of the first snapshot whose Recall@1
@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from placecell import metrics as M
-from placecell.data.record import DataError, ScanError
-from placecell.report import track, warn
+from placecell.console import track, warn
+from placecell.errors import DataError, PlacecellError, ScanError
+from placecell.evaluation import metrics as M
 from placecell.runs import atomic_write_json
 
 SNAPSHOT_EVALS = "eval-snapshots"
@@ -52,14 +52,22 @@ def read_snapshots(run_dir: Path) -> list[dict[str, Any]]:
             entry = json.loads(line)
             by_step[int(entry["step"])] = entry
         except (ValueError, KeyError, TypeError) as exc:
-            raise DataError(path, f"line {n} is not a snapshot record ({type(exc).__name__}: {exc})",
-                            "delete the run folder to redo this configuration") from None
+            raise DataError(
+                path,
+                f"line {n} is not a snapshot record ({type(exc).__name__}: {exc})",
+                "delete the run folder to redo this configuration",
+            ) from None
     return [by_step[s] for s in sorted(by_step)]
 
 
 def _point(snap: dict[str, Any]) -> dict[str, Any]:
-    return {"step": int(snap["step"]), "epoch": snap.get("epoch"), "samples": snap.get("samples"),
-            "train_seconds": float(snap["train_seconds"]), "checkpoint": snap["path"]}
+    return {
+        "step": int(snap["step"]),
+        "epoch": snap.get("epoch"),
+        "samples": snap.get("samples"),
+        "train_seconds": float(snap["train_seconds"]),
+        "checkpoint": snap["path"],
+    }
 
 
 def _fresh(result: Path, source: Path) -> bool:
@@ -69,20 +77,34 @@ def _fresh(result: Path, source: Path) -> bool:
 def _from_full_eval(path: Path, radii: Sequence[float]) -> dict[str, Any]:
     """The curve point of the final model from its full evaluation (the same matched val queries and MAR)."""
     val = json.loads(path.read_text(encoding="utf-8"))["metrics"]["sets"]["val"]
-    get = lambda mm: {M.radius_key(r): mm["radii"].get(M.radius_key(r), {}).get("recall@1") for r in radii}  # noqa: E731
-    return {"n_queries": val["mean"]["n_queries"], "recall@1": get(val["mean"]),
-            "maps": {m: get(mm) for m, mm in val["maps"].items() if mm["n_queries"]}, "from": str(path)}
+    get = lambda mm: {
+        M.radius_key(r): mm["radii"].get(M.radius_key(r), {}).get("recall@1") for r in radii
+    }  # noqa: E731
+    return {
+        "n_queries": val["mean"]["n_queries"],
+        "recall@1": get(val["mean"]),
+        "maps": {m: get(mm) for m, mm in val["maps"].items() if mm["n_queries"]},
+        "from": str(path),
+    }
 
 
-def evaluate_snapshots(run_dir: Path, radii: Sequence[float] = (2.0, 9.0, 18.0), *, device: str = "cpu",
-                       workers: int = 0, final: tuple[int, Path] | None = None) -> list[dict[str, Any]]:
+def evaluate_snapshots(
+    run_dir: Path,
+    radii: Sequence[float] = (2.0, 9.0, 18.0),
+    *,
+    device: str = "cpu",
+    workers: int = 0,
+    final: tuple[int, Path] | None = None,
+) -> list[dict[str, Any]]:
     """Val Recall@1 (mean over maps) of every snapshot of a run, evaluating only those without a fresh cache file.
 
     ``final``: (last step, its full evaluation's metrics.json); the snapshot of that step is the
     final model, so its point is read from that evaluation instead of embedding everything again.
     """
-    from placecell.evaluate import EmbedSettings, json_safe, load_for_eval, quick_recall
-    from placecell.training.checkpoint import load_trained
+    from placecell.evaluation.evaluate import load_for_eval
+    from placecell.evaluation.retrieval import EmbedSettings, quick_recall
+    from placecell.models.trained import load_trained
+    from placecell.runs import json_safe
 
     run_dir = Path(run_dir)
     data = None  # (dataset, split), opened at the first snapshot that needs scoring
@@ -90,13 +112,23 @@ def evaluate_snapshots(run_dir: Path, radii: Sequence[float] = (2.0, 9.0, 18.0),
     for snap in track(read_snapshots(run_dir), "snapshot evaluations", unit="snapshot"):
         ckpt = run_dir / snap["path"]
         out = run_dir / SNAPSHOT_EVALS / f"{Path(snap['path']).stem}.json"
-        if not ckpt.is_file() and out.is_file():  # the checkpoint was deleted after scoring: keep its score
+        if (
+            not ckpt.is_file() and out.is_file()
+        ):  # the checkpoint was deleted after scoring: keep its score
             curve.append(json.loads(out.read_text(encoding="utf-8")))
             continue
         if not ckpt.is_file():
-            raise DataError(ckpt, "snapshots.jsonl names this checkpoint but it does not exist",
-                            "delete the run folder to redo this configuration")
-        if not _fresh(out, ckpt) and final is not None and int(snap["step"]) == final[0] and _fresh(final[1], ckpt):
+            raise DataError(
+                ckpt,
+                "snapshots.jsonl names this checkpoint but it does not exist",
+                "delete the run folder to redo this configuration",
+            )
+        if (
+            not _fresh(out, ckpt)
+            and final is not None
+            and int(snap["step"]) == final[0]
+            and _fresh(final[1], ckpt)
+        ):
             atomic_write_json(out, {**_point(snap), **_from_full_eval(final[1], radii)})
         elif not _fresh(out, ckpt):
             if data is None:
@@ -105,18 +137,30 @@ def evaluate_snapshots(run_dir: Path, radii: Sequence[float] = (2.0, 9.0, 18.0),
             else:
                 trained = load_trained(ckpt, device)
             embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
-            got = quick_recall(trained.model, data[0], data[1], trained.config, embed=embed, radii=tuple(radii))
-            atomic_write_json(out, json_safe({
-                **_point(snap), "n_queries": got["n_queries"], "recall@1": {M.radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
-                "maps": {m: {M.radius_key(r): got[f"{m}/recall@1/{r:g}m"] for r in radii}
-                         for m in {k.split("/")[0] for k in got if k.count("/") == 2}},
-            }))
+            got = quick_recall(
+                trained.model, data[0], data[1], trained.config, embed=embed, radii=tuple(radii)
+            )
+            atomic_write_json(
+                out,
+                json_safe(
+                    {
+                        **_point(snap),
+                        "n_queries": got["n_queries"],
+                        "recall@1": {M.radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
+                        "maps": {
+                            m: {M.radius_key(r): got[f"{m}/recall@1/{r:g}m"] for r in radii}
+                            for m in {k.split("/")[0] for k in got if k.count("/") == 2}
+                        },
+                    }
+                ),
+            )
         curve.append(json.loads(out.read_text(encoding="utf-8")))
     return curve
 
 
-def time_to_fraction(curve: Sequence[tuple[float, float | None]], final: float | None,
-                     fraction: float = 0.95) -> float | None:
+def time_to_fraction(
+    curve: Sequence[tuple[float, float | None]], final: float | None, fraction: float = 0.95
+) -> float | None:
     """Training seconds of the first curve point (seconds, recall) with recall ≥ ``fraction`` × ``final``.
 
     None when there is no final value or no point reaches it. No interpolation: the answer is a
@@ -144,8 +188,15 @@ def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val")
     sub = sub.subset(sub.matched.astype(bool))
     dist, names = sub.dist(meta["distance"]), np.array(sub.map_name)
     maps = {m: [M.recall(dist[names == m], 1, r) for r in radii] for m in sorted(set(sub.map_name))}
-    mean = [float(np.mean([v[i] for v in maps.values()])) if maps else None for i in range(len(radii))]
-    return {"radii": [float(r) for r in radii], "distance": meta["distance"], "maps": maps, "mean": mean}
+    mean = [
+        float(np.mean([v[i] for v in maps.values()])) if maps else None for i in range(len(radii))
+    ]
+    return {
+        "radii": [float(r) for r in radii],
+        "distance": meta["distance"],
+        "maps": maps,
+        "mean": mean,
+    }
 
 
 @lru_cache(maxsize=16)
@@ -154,19 +205,29 @@ def _parsed(path: str, mtime_ns: int, size: int) -> tuple[M.Retrievals, dict[str
     try:
         return M.read_csv(Path(path).read_text(encoding="utf-8"), path)
     except (OSError, ValueError) as exc:
-        raise DataError(Path(path), f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+        raise DataError(
+            Path(path),
+            f"cannot read the retrievals ({exc})",
+            "delete the evaluation folder to redo it",
+        ) from None
 
 
 def _read_set(csv_path: Path, query_set: str) -> tuple[M.Retrievals, dict[str, Any]]:
     try:
         st = Path(csv_path).stat()
     except OSError as exc:
-        raise DataError(Path(csv_path), f"cannot read the retrievals ({exc})", "delete the evaluation folder to redo it") from None
+        raise DataError(
+            Path(csv_path),
+            f"cannot read the retrievals ({exc})",
+            "delete the evaluation folder to redo it",
+        ) from None
     ret, meta = _parsed(str(csv_path), st.st_mtime_ns, st.st_size)
     return ret.subset(np.array([s == query_set for s in ret.query_set], dtype=bool)), meta
 
 
-def novelty_bands(csv_path: Path, near: float = 2.0, far: float = 18.0, query_set: str = "val") -> list[dict[str, Any]]:
+def novelty_bands(
+    csv_path: Path, near: float = 2.0, far: float = 18.0, query_set: str = "val"
+) -> list[dict[str, Any]]:
     """How the top-1 fares by how new the query's place is, all maps pooled.
 
     Bands: matched (the paper's queries); unmatched with a database scan within ``near``; unmatched
@@ -179,15 +240,27 @@ def novelty_bands(csv_path: Path, near: float = 2.0, far: float = 18.0, query_se
     within = lambda r: sub.positives(meta["distance"])[:, radii.index(r)] > 0  # noqa: E731
     matched, close, reach = sub.matched.astype(bool), within(near), within(far)
     dist, top1 = sub.dist(meta["distance"]), sub.score[:, 0]
-    bands = [("matched", matched), (f"unmatched, a database scan within {near:g} m", ~matched & close),
-             (f"unmatched, nearest database scan {near:g}–{far:g} m", ~matched & ~close & reach),
-             (f"unmatched, none within {far:g} m", ~matched & ~reach)]
+    bands = [
+        ("matched", matched),
+        (f"unmatched, a database scan within {near:g} m", ~matched & close),
+        (f"unmatched, nearest database scan {near:g}–{far:g} m", ~matched & ~close & reach),
+        (f"unmatched, none within {far:g} m", ~matched & ~reach),
+    ]
     out = []
     for name, mask in bands:
         n = int(mask.sum())
         rate = lambda r, mask=mask, n=n: float(M.hits(dist[mask], 1, r).mean()) if n else None  # noqa: E731
-        out.append({"band": name, "queries": n, f"top1_within_{near:g}": rate(near), f"top1_within_{far:g}": rate(far),
-                    "median_score": float(np.nanmedian(top1[mask])) if n and not np.isnan(top1[mask]).all() else None})
+        out.append(
+            {
+                "band": name,
+                "queries": n,
+                f"top1_within_{near:g}": rate(near),
+                f"top1_within_{far:g}": rate(far),
+                "median_score": float(np.nanmedian(top1[mask]))
+                if n and not np.isnan(top1[mask]).all()
+                else None,
+            }
+        )
     return out
 
 
@@ -195,15 +268,22 @@ def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> di
     """Precision and recall of the top-1 over the score threshold, all queries of every map pooled.
 
     Matched and unmatched queries alike, under the evaluation's distance, with the definitions of
-    :mod:`placecell.metrics_pr`. Pooling treats the maps as one drive, so its F1max differs from
+    :mod:`placecell.evaluation.pr`. Pooling treats the maps as one drive, so its F1max differs from
     the per-map F1max that metrics.json averages (both are reported).
     """
     sub, meta = _read_set(csv_path, query_set)
     inputs = sub.top1_pr_inputs(radius, meta["distance"])
     curve, best = M.pr_curve(*inputs), M.f1_max(*inputs)
-    return {"radius": float(radius), "distance": meta["distance"], "n_queries": len(sub),
-            "n_unmatched": int((~sub.matched.astype(bool)).sum()), "positives": inputs[2],
-            "precision": curve["precision"].tolist(), "recall": curve["recall"].tolist(), "f1max": best["f1max"]}
+    return {
+        "radius": float(radius),
+        "distance": meta["distance"],
+        "n_queries": len(sub),
+        "n_unmatched": int((~sub.matched.astype(bool)).sum()),
+        "positives": inputs[2],
+        "precision": curve["precision"].tolist(),
+        "recall": curve["recall"].tolist(),
+        "f1max": best["f1max"],
+    }
 
 
 # latency ----------------------------------------------------------------------------------------
@@ -214,8 +294,14 @@ def _pick(records: Sequence[Any], n: int) -> list[Any]:
     return [records[int(i)] for i in np.linspace(0, len(records) - 1, n).round().astype(int)]
 
 
-def time_queries(dataset: Any, queries: Sequence[Any], encode_one: Callable[[np.ndarray, str], np.ndarray],
-                 index: Any, k: int, warmup: int = 5) -> dict[str, Any]:
+def time_queries(
+    dataset: Any,
+    queries: Sequence[Any],
+    encode_one: Callable[[np.ndarray, str], np.ndarray],
+    index: Any,
+    k: int,
+    warmup: int = 5,
+) -> dict[str, Any]:
     """Per query: load the scan, encode it (eval view + embed, or a descriptor), search its map; p50/p95 in ms.
 
     Scans that fail to load are counted (``load_failures``), not timed; queries of a map without a
@@ -239,7 +325,11 @@ def time_queries(dataset: Any, queries: Sequence[Any], encode_one: Callable[[np.
         if i >= warmup:
             for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t1)):
                 parts[key].append(dt * 1e3)
-    out: dict[str, Any] = {"queries": len(parts["load"]), "load_failures": int(failures), "k": int(k)}
+    out: dict[str, Any] = {
+        "queries": len(parts["load"]),
+        "load_failures": int(failures),
+        "k": int(k),
+    }
     for key, values in parts.items():
         out[f"{key}_p50_ms"] = float(np.percentile(values, 50)) if values else None
         out[f"{key}_p95_ms"] = float(np.percentile(values, 95)) if values else None
@@ -248,12 +338,14 @@ def time_queries(dataset: Any, queries: Sequence[Any], encode_one: Callable[[np.
 
 def _latency_queries(split: Any, n_queries: int) -> list[Any]:
     """``n_queries`` val queries (matched or not) spread over every evaluated map."""
-    return _pick([q for m in split.eval_maps() for q in split.queries(m, "val", matched=None)], n_queries)
+    return _pick(
+        [q for m in split.eval_maps() for q in split.queries(m, "val", matched=None)], n_queries
+    )
 
 
 def _latency_index(method: Any, dataset: Any, split: Any) -> Any:
     """The method's index of the full database (every evaluated map), embedded here."""
-    from placecell.embed import surviving
+    from placecell.evaluation.embed import surviving
 
     db = [r for m in split.eval_maps() for r in split.database(m)]
     enc, problems = method.encode(dataset, db, "latency: database")
@@ -262,21 +354,32 @@ def _latency_index(method: Any, dataset: Any, split: Any) -> Any:
 
 def _kept_index(folder: Path | None, checkpoint: Path, model: Any, split: Any) -> Any:
     """The index that the checkpoint's evaluation kept (``evaluate(keep_index=…)``), if it is this model's; else None."""
-    from placecell.index import PlaceIndex, model_checksum
+    from placecell.evaluation.index import PlaceIndex, model_checksum
 
     if folder is None or not _fresh(folder / "schema.json", checkpoint):
         return None
     try:
-        index = PlaceIndex.load(folder, expect_model_checksum=model_checksum(model),
-                                expect_class_checksum=split.classes.checksum())
-    except DataError as exc:
+        index = PlaceIndex.load(
+            folder,
+            expect_model_checksum=model_checksum(model),
+            expect_class_checksum=split.classes.checksum(),
+        )
+    except PlacecellError as exc:
         warn(f"{exc}; embedding the database again for the latency")
         return None
     return index if set(split.eval_maps()) <= set(index.maps) else None
 
 
-def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: str = "cpu", workers: int = 0,
-                  threads: int | None = None, index_dir: Path | None = None) -> dict[str, Any]:
+def model_latency(
+    checkpoint: Path,
+    out: Path,
+    *,
+    n_queries: int = 200,
+    device: str = "cpu",
+    workers: int = 0,
+    threads: int | None = None,
+    index_dir: Path | None = None,
+) -> dict[str, Any]:
     """Latency of a trained model (cached in ``out``, redone when older than the checkpoint).
 
     ``index_dir``: the index folder its evaluation kept; searched as is instead of embedding the
@@ -286,8 +389,9 @@ def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: 
 
     import torch
 
-    from placecell.embed import embed_scan
-    from placecell.evaluate import EmbedSettings, ModelRetriever, load_for_eval
+    from placecell.evaluation.embed import embed_scan
+    from placecell.evaluation.evaluate import load_for_eval
+    from placecell.evaluation.retrieval import EmbedSettings, ModelRetriever
 
     if _fresh(out, checkpoint):
         return json.loads(out.read_text(encoding="utf-8"))
@@ -298,34 +402,55 @@ def model_latency(checkpoint: Path, out: Path, *, n_queries: int = 200, device: 
     if index is None:
         index = _latency_index(ModelRetriever(trained.model, embed), dataset, split)
     queries = _latency_queries(split, n_queries)
-    one = partial(embed_scan, trained.model, decimation=embed.decimation, seed=embed.seed,
-                  num_points=embed.num_points, device=device)
+    one = partial(
+        embed_scan,
+        trained.model,
+        decimation=embed.decimation,
+        seed=embed.seed,
+        num_points=embed.num_points,
+        device=device,
+    )
     before = torch.get_num_threads()
     try:
         if threads:
             torch.set_num_threads(threads)
-        result = {**time_queries(dataset, queries, one, index, max(trained.config.eval.ks)),
-                  "threads": torch.get_num_threads(), "device": device, "index": index.schema["kind"],
-                  "index_source": source,
-                  "encoder_parameters": sum(p.numel() for p in trained.model.encoder.parameters()),
-                  "checkpoint": str(checkpoint)}
+        result = {
+            **time_queries(dataset, queries, one, index, max(trained.config.eval.ks)),
+            "threads": torch.get_num_threads(),
+            "device": device,
+            "index": index.schema["kind"],
+            "index_source": source,
+            "encoder_parameters": sum(p.numel() for p in trained.model.encoder.parameters()),
+            "checkpoint": str(checkpoint),
+        }
     finally:
         torch.set_num_threads(before)
     atomic_write_json(out, result)
     return result
 
 
-def scan_context_latency(dataset: Any, split: Any, out: Path, *, ks: Sequence[int], n_queries: int = 200,
-                         workers: int = 0) -> dict[str, Any]:
+def scan_context_latency(
+    dataset: Any,
+    split: Any,
+    out: Path,
+    *,
+    ks: Sequence[int],
+    n_queries: int = 200,
+    workers: int = 0,
+) -> dict[str, Any]:
     """Latency of Scan Context (describe + ring-key candidates + column-shift re-ranking), cached in ``out``."""
-    from placecell.baselines.evaluate_sc import ScanContextRetriever
     from placecell.baselines.scan_context import ScanContext
+    from placecell.evaluation.scan_context import ScanContextRetriever
 
     if out.is_file():
         return json.loads(out.read_text(encoding="utf-8"))
     method = ScanContextRetriever(ScanContext(), workers=workers)
     index, queries = _latency_index(method, dataset, split), _latency_queries(split, n_queries)
-    result = {**time_queries(dataset, queries, lambda pts, _tok: method.sc.describe(pts)[None], index, max(ks)),
-              "index": index.schema["kind"]}
+    result = {
+        **time_queries(
+            dataset, queries, lambda pts, _tok: method.sc.describe(pts)[None], index, max(ks)
+        ),
+        "index": index.schema["kind"],
+    }
     atomic_write_json(out, result)
     return result

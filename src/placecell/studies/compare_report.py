@@ -1,4 +1,4 @@
-"""The ``bench compare`` table, read back from the study folder's files every time.
+"""The ``bench compare`` tables and files, from what :mod:`placecell.studies.compare_collect` read.
 
 Per method (encoder × objective, and Scan Context) over its seeds: Recall@1 and Recall@1 % per map
 and their mean (MAR) at every evaluated radius from each run's ``eval-last/metrics.json`` (itself
@@ -18,217 +18,47 @@ Example::
 
 from __future__ import annotations
 
-import json
-from collections.abc import Iterable, Sequence
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from placecell import __version__, plots
-from placecell.evaluate import json_safe
-from placecell.runs import RunDir, atomic_write_json, atomic_write_text
+from placecell.evaluation import plots
+from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
+from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.compare_measure import (LATENCY_FILE, SNAPSHOT_EVALS, novelty_bands, pooled_pr_curve,
-                                               radius_curve, time_to_fraction)
-from placecell.studies.runner import EVAL_FOLDER, evaluated, read_json, run_folders, training_numbers
-from placecell.studies.sweep import duration, map_order, millions
-from placecell.summary import PERCENT_KEY, PERCENT_LABEL
-
-SCAN_CONTEXT = "scan-context"
-QUERY_SET = "val"
-TABLE_RADII = ("2", "9", "18")
-RADIUS_TABLE = ("2", "5", "9", "18", "25")
-CURVE_RADII = tuple(float(r) for r in np.arange(1.0, 25.01, 0.5))
-FRACTION, FRACTION_RADIUS = 0.95, "18"
-PR_RADII = ("2", "18")
-PR_MEANS, PR_SUMS = ("pr_f1max", "pr_precision", "pr_recall"), ("pr_accepted", "pr_true_positives",
-                                                                "pr_unmatched_accepted", "pr_positives")
-ENCODER_LABEL = {"pointnet2": "PointNet++", "range_image": "range image", None: "—"}
+from placecell.studies.compare_collect import (
+    CURVE_RADII,
+    ENCODER_LABEL,
+    FRACTION_RADIUS,
+    PR_MEANS,
+    PR_RADII,
+    PR_SUMS,
+    RADIUS_TABLE,
+    TABLE_RADII,
+)
+from placecell.tables import duration, markdown_table, millions
 
 
-def stats(values: Iterable[float | None]) -> dict[str, Any]:
-    """Mean, sample standard deviation (None for one value), min, max and count of the non-missing values."""
-    v = np.array([x for x in values if x is not None], dtype=np.float64)
-    if not len(v):
-        return {"mean": None, "std": None, "min": None, "max": None, "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else None,
-            "min": float(v.min()), "max": float(v.max()), "n": len(v)}
-
-
-def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
-    """Per radius: F1max, precision and recall at it, mean over maps (MAR); the counts summed over maps."""
-    out: dict[str, Any] = {"n_unmatched": sum(mm.get("n_unmatched") or 0 for mm in maps.values())}
-    for rk in PR_RADII:
-        rows = [mm["radii"][rk] for mm in maps.values() if rk in mm.get("radii", {})]
-        values = {k: [r[k] for r in rows if r.get(k) is not None] for k in PR_MEANS}
-        out[rk] = {**{k: float(np.mean(v)) if v else None for k, v in values.items()},
-                   **{k: sum(r.get(k) or 0 for r in rows) for k in PR_SUMS}}
-    return out
-
-
-def eval_numbers(path: Path) -> dict[str, Any]:
-    """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every radius."""
-    ev = read_json(path)
-    s = ev["metrics"]["sets"].get(QUERY_SET, {"maps": {}, "mean": {}})
-    pk = PERCENT_KEY[ev.get("percent_of", "classes")]
-    rows = {**s["maps"], "mean": s["mean"]}
-    pick = lambda key: {name: {rk: row.get(key) for rk, row in mm.get("radii", {}).items()}  # noqa: E731
-                        for name, mm in rows.items()}
-    return {"eval_file": str(path), "class_checksum": ev.get("class_checksum"), "percent_of": ev.get("percent_of"),
-            "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
-            "recall@1": pick("recall@1"), "recall@1%": pick(f"recall@{pk}"), "f1max": pick("pr_f1max"),
-            "pr": _pr_numbers(s["maps"])}
-
-
-def _curve(run: Path) -> list[dict[str, Any]]:
-    folder = run / SNAPSHOT_EVALS
-    points = [json.loads(p.read_text(encoding="utf-8")) for p in folder.glob("step-*.json")] if folder.is_dir() else []
-    return sorted(points, key=lambda p: p["step"])
-
-
-def run_entry(out: Path, name: str, seed: int | None, action: str | None, error: str | None) -> dict[str, Any]:
-    """One trained run's numbers from its folder: status pending / failed / done."""
-    entry: dict[str, Any] = {"name": name, "seed": seed, "status": "pending", "action": action}
-    folders = run_folders(out, name)
-    if folders:
-        run = RunDir(folders[0])
-        entry["run"] = run.name
-        if run.metrics_json.is_file():
-            tr = training_numbers(run.root)
-            entry["training"] = {k: tr[k] for k in ("status", "steps", "parameters", "train_scans", "num_classes",
-                                                     "train_s")}
-        if error is None and run.last.is_file() and evaluated(run):
-            ev = run.root / EVAL_FOLDER
-            curve = _curve(run.root)
-            numbers = eval_numbers(ev / "metrics.json")
-            final = numbers["recall@1"]["mean"].get(FRACTION_RADIUS)
-            entry.update(status="done", **numbers, curve=curve, radius_curve=radius_curve(
-                ev / "retrievals.csv", CURVE_RADII, QUERY_SET)["mean"],
-                time_to_95_s=time_to_fraction([(p["train_seconds"], p["recall@1"].get(FRACTION_RADIUS))
-                                               for p in curve], final, FRACTION),
-                train_seconds=curve[-1]["train_seconds"] if curve else entry.get("training", {}).get("train_s"))
-    if error is not None:
-        entry.update(status="failed", error=error)
-    return entry
-
-
-def scan_context_entry(out: Path, error: str | None) -> dict[str, Any]:
-    """Scan Context's single evaluation (seeds do not apply)."""
-    folder = out / SCAN_CONTEXT
-    entry: dict[str, Any] = {"name": SCAN_CONTEXT, "seed": None, "status": "pending", "run": SCAN_CONTEXT}
-    if error is None and (folder / "metrics.json").is_file():
-        entry.update(status="done", **eval_numbers(folder / "metrics.json"), curve=[], time_to_95_s=None,
-                     train_seconds=None, training={"parameters": None},
-                     radius_curve=radius_curve(folder / "retrievals.csv", CURVE_RADII, QUERY_SET)["mean"])
-    if error is not None:
-        entry.update(status="failed", error=error)
-    return entry
-
-
-def over_seeds(runs: list[dict[str, Any]], key: str) -> dict[str, dict[str, dict[str, Any]]]:
-    """``{map or "mean": {radius: stats}}`` of one metric over the runs."""
-    names = sorted({n for r in runs for n in r[key]})
-    return {n: {rk: stats(r[key].get(n, {}).get(rk) for r in runs)
-                for rk in sorted({rk for r in runs for rk in r[key].get(n, {})}, key=float)} for n in names}
-
-
-def method_entry(method: str, encoder: str | None, objective: str | None, runs: list[dict[str, Any]],
-                 latency_file: Path | None) -> dict[str, Any]:
-    """A method's summary over its done runs (seeds)."""
-    done = [r for r in runs if r["status"] == "done"]
-    summary = {key: over_seeds(done, key) for key in ("recall@1", "recall@1%", "f1max")}
-    pr = {rk: {k: stats(r["pr"][rk][k] for r in done) for k in (*PR_MEANS, *PR_SUMS)} for rk in PR_RADII}
-    pr["n_unmatched"] = stats(r["pr"]["n_unmatched"] for r in done)
-    first = done[0] if done else None
-    pr_csv = Path(first["eval_file"]).with_name("retrievals.csv") if first else None
-    curves = [r["radius_curve"] for r in done]
-    latency = json.loads(latency_file.read_text(encoding="utf-8")) if latency_file and latency_file.is_file() else None
-    return {
-        "method": method, "encoder": encoder, "objective": objective, "seeds": [r["seed"] for r in done],
-        "status": "done" if done and len(done) == len(runs) else "partial" if done else runs[0]["status"],
-        "runs": runs, **summary, "pr": pr,
-        "pr_curve": pooled_pr_curve(pr_csv, float(FRACTION_RADIUS), QUERY_SET) if pr_csv else None,
-        "novelty": novelty_bands(pr_csv, float(PR_RADII[0]), float(PR_RADII[-1]), QUERY_SET) if pr_csv else [],
-        "time_to_95_s": stats(r["time_to_95_s"] for r in done),
-        "train_seconds": stats(r["train_seconds"] for r in done),
-        "parameters": next((r["training"]["parameters"] for r in done), None),
-        "query_parameters": (latency or {}).get("encoder_parameters"),
-        "latency": latency,
-        "radius_curve": {"radii": list(CURVE_RADII),
-                         "recall@1": [stats(c[i] for c in curves)["mean"] for i in range(len(CURVE_RADII))]},
-    }
-
-
-def winners(methods: list[dict[str, Any]], radii: Sequence[str] = RADIUS_TABLE) -> list[dict[str, Any]]:
-    """Per radius: the method with the best mean Recall@1 (MAR) and its lead over the next one."""
-    out = []
-    for rk in radii:
-        ranked = sorted(((m["recall@1"].get("mean", {}).get(rk, {}).get("mean"), m["method"]) for m in methods
-                         if m["recall@1"].get("mean", {}).get(rk, {}).get("mean") is not None), reverse=True)
-        if ranked:
-            out.append({"radius": rk, "winner": ranked[0][1], "value": ranked[0][0],
-                        "runner_up": ranked[1][1] if len(ranked) > 1 else None,
-                        "margin": ranked[0][0] - ranked[1][0] if len(ranked) > 1 else None})
-    return out
-
-
-def objective_duels(methods: list[dict[str, Any]], radii: Sequence[str] = RADIUS_TABLE) -> dict[str, dict[str, Any]]:
-    """Per encoder with both objectives done: classification minus contrastive mean Recall@1 (MAR) per radius."""
-    by = {(m["encoder"], m["objective"]): m for m in methods}
-    out: dict[str, dict[str, Any]] = {}
-    for enc in dict.fromkeys(m["encoder"] for m in methods if m["encoder"]):
-        cls, con = by.get((enc, "classification")), by.get((enc, "contrastive"))
-        if cls and con:
-            get = lambda m, rk: m["recall@1"].get("mean", {}).get(rk, {}).get("mean")  # noqa: E731
-            out[enc] = {rk: (get(cls, rk) - get(con, rk)) if get(cls, rk) is not None and get(con, rk) is not None
-                        else None for rk in radii}
-    return out
-
-
-def collect(out: Path, points: Sequence[Any], header: dict[str, Any], actions: dict[str, str] | None = None,
-            errors: dict[str, str] | None = None) -> dict[str, Any]:
-    """compare.json's content from the files in ``out`` (``points``: the plan's ComparePoints)."""
-    actions, errors = actions or {}, errors or {}
-    methods = []
-    for method in dict.fromkeys(p.method for p in points):
-        pts = [p for p in points if p.method == method]
-        runs = [run_entry(out, p.name, p.seed, actions.get(p.name), errors.get(p.name)) for p in pts]
-        first = RunDir(out / runs[0]["run"]) if runs[0].get("run") else None
-        methods.append(method_entry(method, pts[0].encoder, pts[0].objective, runs,
-                                    first.root / LATENCY_FILE if first else None))
-    if header.get("scan_context"):
-        sc = scan_context_entry(out, errors.get(SCAN_CONTEXT))
-        methods.append(method_entry(SCAN_CONTEXT, None, None, [sc], out / SCAN_CONTEXT / LATENCY_FILE))
-    done = [r for m in methods for r in m["runs"] if r["status"] == "done"]
-    checks = sorted({r["class_checksum"] for r in done})
-    maps = sorted({n for r in done for n, row in r["recall@1"].items()  # maps with val queries
-                   if n != "mean" and any(v is not None for v in row.values())}, key=map_order)
-    return json_safe({
-        "format": "placecell-compare", "version": 1, "placecell_version": __version__,
-        "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"), **header, "query_set": QUERY_SET,
-        "percent_of": done[0]["percent_of"] if done else None, "maps": maps,
-        "same_queries": len(checks) <= 1, "errors": errors, "methods": methods,
-        "winners": winners([m for m in methods if m["status"] != "pending"]),
-        "objective_duels": objective_duels(methods),
-    })
-
-
-# the tables -------------------------------------------------------------------------------------
 def _pm(s: dict[str, Any] | None, digits: int = 3) -> str:
     if not s or s.get("mean") is None:
         return ""
-    return f"{s['mean']:.{digits}f}" + (f" ± {s['std']:.{digits}f}" if s.get("std") is not None else "")
+    return f"{s['mean']:.{digits}f}" + (
+        f" ± {s['std']:.{digits}f}" if s.get("std") is not None else ""
+    )
 
 
 def _label(m: dict[str, Any]) -> list[str]:
-    return [m["method"], ENCODER_LABEL.get(m["encoder"], m["encoder"]), m["objective"] or "training-free"]
+    return [
+        m["method"],
+        ENCODER_LABEL.get(m["encoder"], m["encoder"]),
+        m["objective"] or "training-free",
+    ]
 
 
 def seconds(value: float) -> str:
     """0.04 s, 7.5 s, then the sweep's 45 s / 12.5 min / 6.1 h."""
-    return f"{value:.2g} s" if value < 1 else f"{value:.1f} s" if value < 10 else str(duration(value))
+    return (
+        f"{value:.2g} s" if value < 1 else f"{value:.1f} s" if value < 10 else str(duration(value))
+    )
 
 
 def _params(m: dict[str, Any]) -> str:
@@ -239,23 +69,50 @@ def _params(m: dict[str, Any]) -> str:
 
 def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Per method: MAR Recall@1 / @1 % at 2, 9, 18 m, F1max, time to 95 %, spread, parameters, latency, status."""
-    columns = ["method", "encoder", "objective", "seeds", *(f"R@1 {r} m" for r in TABLE_RADII),
-               *(f"R@1 % {r} m" for r in TABLE_RADII), "F1max 18 m", "time to 95 % (18 m)", "R@1 18 m std, min–max",
-               "params (train / query)", "latency p50 (ms)", "status"]
+    columns = [
+        "method",
+        "encoder",
+        "objective",
+        "seeds",
+        *(f"R@1 {r} m" for r in TABLE_RADII),
+        *(f"R@1 % {r} m" for r in TABLE_RADII),
+        "F1max 18 m",
+        "time to 95 % (18 m)",
+        "R@1 18 m std, min–max",
+        "params (train / query)",
+        "latency p50 (ms)",
+        "status",
+    ]
     rows = []
     for m in result["methods"]:
         mean1, mean_p = m["recall@1"].get("mean", {}), m["recall@1%"].get("mean", {})
         s18 = mean1.get("18", {})
-        spread = (f"{s18['std']:.3f}, " if s18.get("std") is not None else "") + \
-            (f"{s18['min']:.3f}–{s18['max']:.3f}" if s18.get("min") is not None else "")
+        spread = (f"{s18['std']:.3f}, " if s18.get("std") is not None else "") + (
+            f"{s18['min']:.3f}–{s18['max']:.3f}" if s18.get("min") is not None else ""
+        )
         t95 = m["time_to_95_s"]
         lat = (m.get("latency") or {}).get("encode+search_p50_ms")
-        rows.append([*_label(m), str(len(m["seeds"])) if m["encoder"] else "—",
-                     *(_pm(mean1.get(r)) for r in TABLE_RADII), *(_pm(mean_p.get(r)) for r in TABLE_RADII),
-                     _pm(m.get("f1max", {}).get("mean", {}).get("18")),
-                     (seconds(t95["mean"]) + (f" ± {seconds(t95['std'])}" if t95["std"] is not None else ""))
-                     if t95["mean"] is not None else "" if m["encoder"] else "—", spread, _params(m),
-                     f"{lat:.1f}" if lat is not None else "", m["status"]])
+        rows.append(
+            [
+                *_label(m),
+                str(len(m["seeds"])) if m["encoder"] else "—",
+                *(_pm(mean1.get(r)) for r in TABLE_RADII),
+                *(_pm(mean_p.get(r)) for r in TABLE_RADII),
+                _pm(m.get("f1max", {}).get("mean", {}).get("18")),
+                (
+                    seconds(t95["mean"])
+                    + (f" ± {seconds(t95['std'])}" if t95["std"] is not None else "")
+                )
+                if t95["mean"] is not None
+                else ""
+                if m["encoder"]
+                else "—",
+                spread,
+                _params(m),
+                f"{lat:.1f}" if lat is not None else "",
+                m["status"],
+            ]
+        )
     return columns, rows
 
 
@@ -265,71 +122,134 @@ def map_table(result: dict[str, Any], rk: str) -> tuple[list[str], list[list[str
     rows = []
     for m in result["methods"]:
         for j, key in enumerate(("recall@1", "recall@1%")):
-            rows.append([m["method"] if j == 0 else "", "Recall@1" if j == 0 else "Recall@1 %",
-                         *(_pm(m[key].get(name, {}).get(rk)) for name in [*result["maps"], "mean"])])
+            rows.append(
+                [
+                    m["method"] if j == 0 else "",
+                    "Recall@1" if j == 0 else "Recall@1 %",
+                    *(_pm(m[key].get(name, {}).get(rk)) for name in [*result["maps"], "mean"]),
+                ]
+            )
     return columns, rows
 
 
 def radius_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Issue 5's match-radius table: mean Recall@1 (MAR) at 2, 5, 9, 18, 25 m per method."""
     columns = ["method", *(f"{r} m" for r in RADIUS_TABLE)]
-    return columns, [[m["method"], *(_pm(m["recall@1"].get("mean", {}).get(r)) for r in RADIUS_TABLE)]
-                     for m in result["methods"]]
+    return columns, [
+        [m["method"], *(_pm(m["recall@1"].get("mean", {}).get(r)) for r in RADIUS_TABLE)]
+        for m in result["methods"]
+    ]
 
 
 def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Per method and radius: F1max with P and R at it (MAR), and the queries accepted at its τ (summed over maps)."""
-    columns = ["method", "radius", "F1max", "precision", "recall", "positives", "accepted", "correct",
-               "unmatched accepted (of unmatched)"]
+    columns = [
+        "method",
+        "radius",
+        "F1max",
+        "precision",
+        "recall",
+        "positives",
+        "accepted",
+        "correct",
+        "unmatched accepted (of unmatched)",
+    ]
     rows = []
     for m in result["methods"]:
         n_un = (m["pr"].get("n_unmatched") or {}).get("mean")
         for rk in PR_RADII:
             pr = m["pr"].get(rk, {})
-            counts = {k: f"{pr[k]['mean']:.0f}" if pr.get(k, {}).get("mean") is not None else "" for k in PR_SUMS}
-            rows.append([m["method"], f"{rk} m", *(_pm(pr.get(k)) for k in PR_MEANS), counts["pr_positives"],
-                         counts["pr_accepted"], counts["pr_true_positives"],
-                         counts["pr_unmatched_accepted"] + (f" (of {n_un:.0f})" if n_un is not None else "")])
+            counts = {
+                k: f"{pr[k]['mean']:.0f}" if pr.get(k, {}).get("mean") is not None else ""
+                for k in PR_SUMS
+            }
+            rows.append(
+                [
+                    m["method"],
+                    f"{rk} m",
+                    *(_pm(pr.get(k)) for k in PR_MEANS),
+                    counts["pr_positives"],
+                    counts["pr_accepted"],
+                    counts["pr_true_positives"],
+                    counts["pr_unmatched_accepted"]
+                    + (f" (of {n_un:.0f})" if n_un is not None else ""),
+                ]
+            )
     return columns, rows
 
 
 def novelty_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Per method (first seed, maps pooled) and novelty band: queries, top-1 within 2 and 18 m, median top-1 score."""
     near, far = PR_RADII[0], PR_RADII[-1]
-    columns = ["method", "queries: place", "n", f"top-1 within {near} m", f"top-1 within {far} m", "median top-1 score"]
+    columns = [
+        "method",
+        "queries: place",
+        "n",
+        f"top-1 within {near} m",
+        f"top-1 within {far} m",
+        "median top-1 score",
+    ]
     fmt = lambda v: "" if v is None else f"{v:.3f}"  # noqa: E731
-    return columns, [[m["method"] if i == 0 else "", b["band"], str(b["queries"]), fmt(b[f"top1_within_{near}"]),
-                      fmt(b[f"top1_within_{far}"]), fmt(b["median_score"])]
-                     for m in result["methods"] for i, b in enumerate(m.get("novelty") or [])]
+    return columns, [
+        [
+            m["method"] if i == 0 else "",
+            b["band"],
+            str(b["queries"]),
+            fmt(b[f"top1_within_{near}"]),
+            fmt(b[f"top1_within_{far}"]),
+            fmt(b["median_score"]),
+        ]
+        for m in result["methods"]
+        for i, b in enumerate(m.get("novelty") or [])
+    ]
 
 
 def verdict_lines(result: dict[str, Any]) -> list[str]:
     """'Who wins at each radius' and, per encoder, classification against contrastive, in words."""
     lines = []
     for w in result["winners"]:
-        tail = "" if not w["runner_up"] else f", tied with {w['runner_up']}" if w["margin"] == 0 else \
-            f", ahead of {w['runner_up']} by {w['margin']:.3f}"
-        lines.append(f"- {w['radius']} m: **{w['winner']}** wins with Recall@1 {w['value']:.3f}{tail}")
+        tail = (
+            ""
+            if not w["runner_up"]
+            else f", tied with {w['runner_up']}"
+            if w["margin"] == 0
+            else f", ahead of {w['runner_up']} by {w['margin']:.3f}"
+        )
+        lines.append(
+            f"- {w['radius']} m: **{w['winner']}** wins with Recall@1 {w['value']:.3f}{tail}"
+        )
     for enc, diffs in result["objective_duels"].items():
-        parts = [f"{rk} m {'classification' if d > 0 else 'contrastive' if d < 0 else 'tie'} ({d:+.3f})"
-                 for rk, d in diffs.items() if d is not None]
-        lines.append(f"- {ENCODER_LABEL.get(enc, enc)}: classification − contrastive: {', '.join(parts)}")
+        parts = [
+            f"{rk} m {'classification' if d > 0 else 'contrastive' if d < 0 else 'tie'} ({d:+.3f})"
+            for rk, d in diffs.items()
+            if d is not None
+        ]
+        lines.append(
+            f"- {ENCODER_LABEL.get(enc, enc)}: classification − contrastive: {', '.join(parts)}"
+        )
     return lines
 
 
 def _md(columns: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|",
-            *("| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows), ""]
+    return [*markdown_table(columns, rows, cell=str), ""]
 
 
 def render_markdown(result: dict[str, Any]) -> str:
     """compare.md: provenance, the main table, the per-map tables, the radius table and the verdicts."""
     pk = PERCENT_KEY.get(result.get("percent_of") or "classes", "1%cls")
-    stops = [f"`{o}`" for o in result["overrides"] if o.partition("=")[0].strip() in ("train.epochs", "train.max_steps")]
-    budget = (f"{result['budget_minutes']:g} min of training loop each" if result["budget_minutes"] else
-              f"the config's schedule{' with ' + ', '.join(stops) if stops else ''}")
+    stops = [
+        f"`{o}`"
+        for o in result["overrides"]
+        if o.partition("=")[0].strip() in ("train.epochs", "train.max_steps")
+    ]
+    budget = (
+        f"{result['budget_minutes']:g} min of training loop each"
+        if result["budget_minutes"]
+        else f"the config's schedule{' with ' + ', '.join(stops) if stops else ''}"
+    )
     lines = [
-        "# placecell compare: classification vs contrastive vs Scan Context", "",
+        "# placecell compare: classification vs contrastive vs Scan Context",
+        "",
         f"- command: `{result['command']}`",
         f"- dataset: `{result['dataroot']}`; base config `{result['config']}` (contrastive section from "
         f"`{result['contrastive_config']}`); overrides: {', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
@@ -340,25 +260,47 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"first seed, {result['latency_queries']} queries",
         f"- machine: {provenance.describe(result['machine'])}",
         f"- read from each run's `eval-last/metrics.json`, `eval-snapshots/` and `retrievals.csv`; updated "
-        f"{result['updated']}", "",
+        f"{result['updated']}",
+        "",
     ]
     if not result["same_queries"]:
-        lines += ["**Warning: the evaluations used different class spaces (splits); the numbers are not comparable.**", ""]
+        lines += [
+            "**Warning: the evaluations used different class spaces (splits); the numbers are not comparable.**",
+            "",
+        ]
     lines += ["## Mean over maps (MAR)", "", *_md(*main_table(result))]
     for rk in TABLE_RADII:
         lines += [f"## Per map within {rk} m", "", *_md(*map_table(result, rk))]
-    lines += ["## Match radius (Recall@1, MAR)", "", *_md(*radius_table(result)), "Who wins at each radius:", "",
-              *verdict_lines(result), "", "![Recall@1 vs radius](recall_vs_radius.png)", "",
-              "## Unmatched queries: precision, recall and F1max of the top-1 over the score threshold", "",
-              "All queries of the set, matched and unmatched. Per map: F1max over thresholds τ (accept the top-1 if "
-              "its score ≥ τ), with the precision and recall at that τ; recall's denominator (positives) is the "
-              "queries with a database scan within the radius. F1max, precision and recall: mean over maps, then "
-              "± std over seeds; the counts: at each map's F1max τ, summed over maps, mean over seeds. The plot "
-              "pools the first seed's queries of all maps into one curve (its F1max in the legend).", "",
-              *_md(*unmatched_table(result)), "![precision-recall](precision_recall.png)", "",
-              "By how new the place is (first seed, every map's queries pooled; the bands use the evaluation's "
-              "distance to the nearest database scan):", "", *_md(*novelty_table(result)),
-              "## Recall@1 within 18 m against training time", "", "![Recall@1 vs training time](recall_vs_time.png)", ""]
+    lines += [
+        "## Match radius (Recall@1, MAR)",
+        "",
+        *_md(*radius_table(result)),
+        "Who wins at each radius:",
+        "",
+        *verdict_lines(result),
+        "",
+        "![Recall@1 vs radius](recall_vs_radius.png)",
+        "",
+        "## Unmatched queries: precision, recall and F1max of the top-1 over the score threshold",
+        "",
+        "All queries of the set, matched and unmatched. Per map: F1max over thresholds τ (accept the top-1 if "
+        "its score ≥ τ), with the precision and recall at that τ; recall's denominator (positives) is the "
+        "queries with a database scan within the radius. F1max, precision and recall: mean over maps, then "
+        "± std over seeds; the counts: at each map's F1max τ, summed over maps, mean over seeds. The plot "
+        "pools the first seed's queries of all maps into one curve (its F1max in the legend).",
+        "",
+        *_md(*unmatched_table(result)),
+        "![precision-recall](precision_recall.png)",
+        "",
+        "By how new the place is (first seed, every map's queries pooled; the bands use the evaluation's "
+        "distance to the nearest database scan):",
+        "",
+        *_md(*novelty_table(result)),
+        "## Recall@1 within 18 m against training time",
+        "",
+        "![Recall@1 vs training time](recall_vs_time.png)",
+        "",
+    ]
     if result["errors"]:
         lines += ["## Failed", "", *(f"- {k}: {v}" for k, v in result["errors"].items()), ""]
     return "\n".join(lines)
@@ -367,13 +309,28 @@ def render_markdown(result: dict[str, Any]) -> str:
 def write_compare(result: dict[str, Any], out: Path) -> None:
     """compare.json, compare.md and the two plots, each written atomically."""
     trained = [m for m in result["methods"] if m["encoder"]]
-    plots.recall_vs_time({m["method"]: [[(p["train_seconds"], p["recall@1"].get(FRACTION_RADIUS)) for p in r["curve"]]
-                                        for r in m["runs"] if r["status"] == "done"] for m in trained},
-                         out / "recall_vs_time.png", f"Recall@1 within {FRACTION_RADIUS} m")
-    plots.recall_vs_radius_methods({m["method"]: m["radius_curve"]["recall@1"] for m in result["methods"]},
-                                   list(CURVE_RADII), out / "recall_vs_radius.png",
-                                   marks=[float(r) for r in RADIUS_TABLE])
-    plots.precision_recall_methods({m["method"]: m["pr_curve"] for m in result["methods"] if m.get("pr_curve")},
-                                   out / "precision_recall.png", float(FRACTION_RADIUS))
+    plots.recall_vs_time(
+        {
+            m["method"]: [
+                [(p["train_seconds"], p["recall@1"].get(FRACTION_RADIUS)) for p in r["curve"]]
+                for r in m["runs"]
+                if r["status"] == "done"
+            ]
+            for m in trained
+        },
+        out / "recall_vs_time.png",
+        f"Recall@1 within {FRACTION_RADIUS} m",
+    )
+    plots.recall_vs_radius_methods(
+        {m["method"]: m["radius_curve"]["recall@1"] for m in result["methods"]},
+        list(CURVE_RADII),
+        out / "recall_vs_radius.png",
+        marks=[float(r) for r in RADIUS_TABLE],
+    )
+    plots.precision_recall_methods(
+        {m["method"]: m["pr_curve"] for m in result["methods"] if m.get("pr_curve")},
+        out / "precision_recall.png",
+        float(FRACTION_RADIUS),
+    )
     atomic_write_text(out / "compare.md", render_markdown(result))
     atomic_write_json(out / "compare.json", result)

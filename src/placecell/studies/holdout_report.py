@@ -14,16 +14,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from placecell import metrics as M
+from placecell.evaluation import metrics as M
+from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.holdout import ALL_MAPS, RADII, holdout_name
-from placecell.studies.sweep import duration
-from placecell.summary import PERCENT_KEY, PERCENT_LABEL
+from placecell.tables import MISSING, duration, fmt, markdown_table
 
 METRICS = (("recall@1", "R@1"), ("recall@1%", "R@1 %"))
 PLOT_COLUMNS = ("in-domain", "out-of-domain", "ensemble mean", "ensemble concat")
 PLOT_RADII = (18.0, 2.0)
+
+ALL_MAPS = "all-maps"
+RADII = (2.0, 9.0, 18.0)
+
+
+def holdout_name(map_name: str) -> str:
+    """The run (and split) name of the model that never saw ``map_name``."""
+    return f"holdout-{map_name}"
 
 
 def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[Any]]:
@@ -37,7 +44,9 @@ def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[An
             rk = M.radius_key(r)
             for key, label in METRICS:
                 values = [None if by_col.get(c) is None else by_col[c][rk][key] for c in columns]
-                rows.append([name if j == 0 else "", n if j == 0 else "", f"{label} {rk} m", *values])
+                rows.append(
+                    [name if j == 0 else "", n if j == 0 else "", f"{label} {rk} m", *values]
+                )
                 j += 1
     return rows
 
@@ -59,63 +68,100 @@ def captions(result: dict[str, Any]) -> dict[str, str]:
     """What each table's columns are: model, database and queries, exactly."""
     pk = PERCENT_KEY[result["percent_of"]]
     qset = result["query_set"]
-    scans = (f"Every column scores the {qset} queries of the held-out map M against the same database: M's trainval "
-             "keyframes in time order, the first ⌊0.9·N⌋ the database, the rest the queries, kept when their 1 m cell "
-             "holds a database scan (the paper split and M's holdout split give exactly these scans). ")
-    ood = (scans + "in-domain: the all-maps model (trained on the earlier 90 % of every map, M's database included) "
-           "on the paper split; all-maps, holdout split: the same model on M's holdout split, so its Recall@1 % uses "
-           "the out-of-domain model's K; out-of-domain: the model trained on the other maps only, which never saw "
-           "M; ensemble mean / concat: all held-out models together on M's holdout split — every member but one "
-           f"trained on M, so not out-of-domain. Recall@1 % = {PERCENT_LABEL[pk]} of the split (paper split: all "
-           "maps' training cells; holdout split: the other maps'). mean: over held-out maps with matched queries.")
-    paper = (f"The paper split on every map ({qset} queries of map m against m's training scans, the earlier 90 %): "
-             "all-maps model, each holdout-M model (on map M it is out-of-domain, marked † in holdout.md: its "
-             "database there is scans it never saw), the ensembles of the held-out models. mean (MAR) as in "
-             "metrics.json: over maps with matched queries.")
+    scans = (
+        f"Every column scores the {qset} queries of the held-out map M against the same database: M's trainval "
+        "keyframes in time order, the first ⌊0.9·N⌋ the database, the rest the queries, kept when their 1 m cell "
+        "holds a database scan (the paper split and M's holdout split give exactly these scans). "
+    )
+    ood = (
+        scans
+        + "in-domain: the all-maps model (trained on the earlier 90 % of every map, M's database included) "
+        "on the paper split; all-maps, holdout split: the same model on M's holdout split, so its Recall@1 % uses "
+        "the out-of-domain model's K; out-of-domain: the model trained on the other maps only, which never saw "
+        "M; ensemble mean / concat: all held-out models together on M's holdout split — every member but one "
+        f"trained on M, so not out-of-domain. Recall@1 % = {PERCENT_LABEL[pk]} of the split (paper split: all "
+        "maps' training cells; holdout split: the other maps'). mean: over held-out maps with matched queries."
+    )
+    paper = (
+        f"The paper split on every map ({qset} queries of map m against m's training scans, the earlier 90 %): "
+        "all-maps model, each holdout-M model (on map M it is out-of-domain, marked † in holdout.md: its "
+        "database there is scans it never saw), the ensembles of the held-out models. mean (MAR) as in "
+        "metrics.json: over maps with matched queries."
+    )
     return {"ood": ood, "paper": paper}
 
 
-def _cell(v: Any, mark: bool = False) -> str:
-    text = "–" if v is None else f"{v:.3f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
-    return text + (" †" if mark and v is not None else "")
-
-
 def _md_table(columns: list[str], rows: list[list[Any]], mark_own_map: bool = False) -> list[str]:
-    lines = ["| " + " | ".join(columns) + " |", "|---|---:|---|" + "---:|" * (len(columns) - 3)]
-    group = None
+    """The table; with ``mark_own_map`` a † marks the held-out model on its own (unseen) map."""
+    texts, group = [], None
     for r in rows:
         group = r[0] or group
-        lines.append("| " + " | ".join(_cell(v, mark_own_map and j >= 3 and columns[j] == holdout_name(str(group)))
-                                       for j, v in enumerate(r)) + " |")
-    return lines
+        own = [
+            mark_own_map and j >= 3 and c == holdout_name(str(group)) for j, c in enumerate(columns)
+        ]
+        texts.append([fmt(v) + (" †" if mark and v is not None else "") for v, mark in zip(r, own)])
+    return markdown_table(columns, texts, align="lrl" + "r" * (len(columns) - 3), escape=False)
 
 
 def render_markdown(result: dict[str, Any]) -> str:
     """holdout.md: provenance, the out-of-domain table, the paper-split table, the runs."""
     cap = captions(result)
-    distance = "retrieved cell centre (φ⁻¹, the paper)" if result["distance"] == "cell" else "retrieved exact pose"
+    distance = (
+        "retrieved cell centre (φ⁻¹, the paper)"
+        if result["distance"] == "cell"
+        else "retrieved exact pose"
+    )
     lines = [
-        "# placecell hold-one-map-out study (out-of-domain, ensembles, all maps blindly)", "",
+        "# placecell hold-one-map-out study (out-of-domain, ensembles, all maps blindly)",
+        "",
         f"- command: `{result['command']}`",
         f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
         f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
         f"- held-out maps: {', '.join(result['maps'])}; {result['query_set']} queries; distance: {distance}",
         f"- machine: {provenance.describe(result['machine'])}",
         f"- every number read from the evaluations' `metrics.json` (= recompute_from_csv of their retrievals.csv); "
-        f"updated {result['updated']}", "",
-        "## Out-of-domain: each held-out map", "", cap["ood"], "",
-        *_md_table(*ood_table(result)), "",
-        "## In-domain: the paper split, every map", "", cap["paper"], "",
-        *_md_table(*paper_table(result), mark_own_map=True), "",
-        "## Runs", "", "| run | trained on | scans | classes | train time | folder |", "|---|---|---:|---:|---:|---|",
+        f"updated {result['updated']}",
+        "",
+        "## Out-of-domain: each held-out map",
+        "",
+        cap["ood"],
+        "",
+        *_md_table(*ood_table(result)),
+        "",
+        "## In-domain: the paper split, every map",
+        "",
+        cap["paper"],
+        "",
+        *_md_table(*paper_table(result), mark_own_map=True),
+        "",
+        "## Runs",
+        "",
+        *markdown_table(
+            ["run", "trained on", "scans", "classes", "train time", "folder"],
+            [
+                [
+                    name,
+                    "every map" if name == ALL_MAPS else f"all but {name.removeprefix('holdout-')}",
+                    run["training"].get("train_scans"),
+                    run["training"].get("num_classes"),
+                    duration(run["training"].get("train_s")) or MISSING,
+                    f"`{run['run']}`",
+                ]
+                for name, run in result["runs"].items()
+            ],
+            align="llrrrl",
+            escape=False,
+        ),
+        "",
+        "## Evaluations",
+        "",
+        *markdown_table(
+            ["evaluation", "classes", "file"],
+            [[k, e["num_classes"], f"`{e['file']}`"] for k, e in result["evaluations"].items()],
+            align="lrl",
+            escape=False,
+        ),
     ]
-    for name, run in result["runs"].items():
-        tr = run["training"]
-        trained_on = "every map" if name == ALL_MAPS else f"all but {name.removeprefix('holdout-')}"
-        lines.append(f"| {name} | {trained_on} | {_cell(tr.get('train_scans'))} | {_cell(tr.get('num_classes'))} | "
-                     f"{duration(tr.get('train_s')) or '–'} | `{run['run']}` |")
-    lines += ["", "## Evaluations", "", "| evaluation | classes | file |", "|---|---:|---|"]
-    lines += [f"| {k} | {_cell(e['num_classes'])} | `{e['file']}` |" for k, e in result["evaluations"].items()]
     return "\n".join(lines) + "\n"
 
 
@@ -127,10 +173,12 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from placecell.plots import save_figure
+    from placecell.evaluation.plots import save_figure
 
     groups = [*result["maps"], "mean"]
-    fig, axes = plt.subplots(1, len(PLOT_RADII), figsize=(5.2 * len(PLOT_RADII), 4.2), dpi=110, sharey=True)
+    fig, axes = plt.subplots(
+        1, len(PLOT_RADII), figsize=(5.2 * len(PLOT_RADII), 4.2), dpi=110, sharey=True
+    )
     width = 0.8 / len(PLOT_COLUMNS)
     x = np.arange(len(groups))
     n = [(result["ood"][g]["out-of-domain"] or {}).get("n_queries") for g in groups]
@@ -139,7 +187,9 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         rk = M.radius_key(radius)
         for i, col in enumerate(PLOT_COLUMNS):
             got = [result["ood"][g][col] for g in groups]
-            values = [np.nan if v is None or v[rk]["recall@1"] is None else v[rk]["recall@1"] for v in got]
+            values = [
+                np.nan if v is None or v[rk]["recall@1"] is None else v[rk]["recall@1"] for v in got
+            ]
             ax.bar(x + (i - (len(PLOT_COLUMNS) - 1) / 2) * width, values, width, label=col)
         ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
         ax.set_ylim(0, 1.02)
@@ -154,7 +204,10 @@ def plot(result: dict[str, Any], path: Path) -> Path:
 
 def write_study(result: dict[str, Any], out: Path) -> None:
     """holdout.png, holdout.md and holdout.json (last, so that it names the plot), each atomically."""
-    result["files"] = {"md": str(out / "holdout.md"), "json": str(out / "holdout.json"),
-                       "plot": str(plot(result, out / "holdout.png"))}
+    result["files"] = {
+        "md": str(out / "holdout.md"),
+        "json": str(out / "holdout.json"),
+        "plot": str(plot(result, out / "holdout.png")),
+    }
     atomic_write_text(out / "holdout.md", render_markdown(result))
     atomic_write_json(out / "holdout.json", result)

@@ -38,8 +38,14 @@ def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
 
 def _git(*args: str) -> str | None:
     try:
-        out = subprocess.run(["git", *args], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=10, check=True)
+        out = subprocess.run(
+            ["git", *args],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip()
@@ -70,9 +76,15 @@ def machine() -> dict[str, Any]:
 def describe(m: dict[str, Any]) -> str:
     """One line for a markdown header: ``CPU (2 cores), torch 2.x, python 3.x``."""
     gpu = f", GPU {m['cuda']}" if m.get("cuda") else ""
-    commit = f", commit {m['git_commit'][:10]}{' (modified)' if m.get('git_dirty') else ''}" if m.get("git_commit") else ""
-    return (f"{m['cpu']} ({m['usable_cores']} of {m['cores']} cores usable){gpu}, torch {m['torch']}, "
-            f"python {m['python']}, placecell {m['placecell']}{commit}")
+    commit = (
+        f", commit {m['git_commit'][:10]}{' (modified)' if m.get('git_dirty') else ''}"
+        if m.get("git_commit")
+        else ""
+    )
+    return (
+        f"{m['cpu']} ({m['usable_cores']} of {m['cores']} cores usable){gpu}, torch {m['torch']}, "
+        f"python {m['python']}, placecell {m['placecell']}{commit}"
+    )
 
 
 def command_line(argv: Sequence[str] | None = None) -> str:

@@ -16,24 +16,26 @@ Example::
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from placecell import __version__
-from placecell import metrics as M
 from placecell.config import Config, dump, load_config
+from placecell.evaluation import metrics as M
+from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
 from placecell.runs import RunDir, atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.studies.runner import ensure_run, read_json, training_numbers
-from placecell.studies.sweep import duration, map_order, millions
-from placecell.summary import PERCENT_KEY, PERCENT_LABEL
+from placecell.tables import duration, fmt, map_order, markdown_table, millions
 
 METRICS = (("recall@1", "Recall@1"), ("recall@5", "Recall@5"), ("recall@10", "Recall@10"))
 CHANCE = ("chance@1", "chance@1 (random scan)")
 
 
-def run_quality(cfg: Config, out: Path, *, name: str = "quality", command: str | None = None) -> dict[str, Any]:
+def run_quality(
+    cfg: Config, out: Path, *, name: str = "quality", command: str | None = None
+) -> dict[str, Any]:
     """Train (or finish) and evaluate ``cfg`` in ``out``; returns (and writes) quality.json's content."""
     out = Path(out)
     cfg = cfg.model_copy(deep=True)
@@ -43,18 +45,34 @@ def run_quality(cfg: Config, out: Path, *, name: str = "quality", command: str |
     ev = read_json(done.eval_json)
     ran = load_config(RunDir(done.run_dir).config)  # what the run stored: its runs_dir and name too
     result = {
-        "format": "placecell-quality", "version": 1, "placecell_version": __version__,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "command": command or provenance.command_line(), "machine": provenance.machine(),
-        "run": str(done.run_dir), "eval_file": str(done.eval_json), "action": done.action,
-        "config": ran.model_dump(mode="json"), "config_yaml": dump(ran),
-        "model": {"preset": ran.model.preset, "embedding_dim": ran.model.resolved().embedding_dim,
-                  "normalize": ran.model.normalize, "decimation": ran.augment.decimation},
-        "dataset": ev["dataset"], "protocol": ev["protocol"], "description": ev["description"],
-        "num_classes": ev["num_classes"], "percent_of": ev.get("percent_of", "classes"),
-        "distance": ev["metrics"]["distance"], "training": training_numbers(done.run_dir),
-        "tables": {qset: recall_table(s, ev["metrics"]["radii"], ev.get("percent_of", "classes"))
-                   for qset, s in ev["metrics"]["sets"].items()},
+        "format": "placecell-quality",
+        "version": 1,
+        "placecell_version": __version__,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": command or provenance.command_line(),
+        "machine": provenance.machine(),
+        "run": str(done.run_dir),
+        "eval_file": str(done.eval_json),
+        "action": done.action,
+        "config": ran.model_dump(mode="json"),
+        "config_yaml": dump(ran),
+        "model": {
+            "preset": ran.model.preset,
+            "embedding_dim": ran.model.resolved().embedding_dim,
+            "normalize": ran.model.normalize,
+            "decimation": ran.augment.decimation,
+        },
+        "dataset": ev["dataset"],
+        "protocol": ev["protocol"],
+        "description": ev["description"],
+        "num_classes": ev["num_classes"],
+        "percent_of": ev.get("percent_of", "classes"),
+        "distance": ev["metrics"]["distance"],
+        "training": training_numbers(done.run_dir),
+        "tables": {
+            qset: recall_table(s, ev["metrics"]["radii"], ev.get("percent_of", "classes"))
+            for qset, s in ev["metrics"]["sets"].items()
+        },
     }
     atomic_write_text(out / "quality.md", render_markdown(result))
     atomic_write_json(out / "quality.json", result)
@@ -65,7 +83,10 @@ def recall_table(qset: dict[str, Any], radii: list[float], percent_of: str) -> d
     """``{map or "mean": {"n_queries", "k_1%", radius key: {metric: value}}}`` of one query set."""
     pk = PERCENT_KEY[percent_of]
     keys = [k for k, _ in METRICS] + [f"recall@{pk}", CHANCE[0]]
-    rows = {**{m: qset["maps"][m] for m in sorted(qset["maps"], key=map_order)}, "mean": qset["mean"]}
+    rows = {
+        **{m: qset["maps"][m] for m in sorted(qset["maps"], key=map_order)},
+        "mean": qset["mean"],
+    }
     table: dict[str, Any] = {}
     for name, mm in rows.items():
         entry: dict[str, Any] = {"n_queries": mm.get("n_queries"), "k_1%": mm.get("k", {}).get(pk)}
@@ -83,24 +104,35 @@ def table_rows(result: dict[str, Any], qset: str) -> tuple[list[str], list[list[
     columns = ["map", "queries", "metric", *(f"{r} m" for r in radii)]
     rows: list[list[Any]] = []
     for name, entry in result["tables"][qset].items():
-        labels = [*METRICS, ("recall@1%", f"Recall@1 % (K={entry['k_1%']})" if entry["k_1%"] else "Recall@1 %"), CHANCE]
+        labels = [
+            *METRICS,
+            ("recall@1%", f"Recall@1 % (K={entry['k_1%']})" if entry["k_1%"] else "Recall@1 %"),
+            CHANCE,
+        ]
         for j, (key, label) in enumerate(labels):
-            rows.append([name if j == 0 else None, entry["n_queries"] if j == 0 else None, label,
-                         *(entry[r][key] for r in radii)])
+            rows.append(
+                [
+                    name if j == 0 else None,
+                    entry["n_queries"] if j == 0 else None,
+                    label,
+                    *(entry[r][key] for r in radii),
+                ]
+            )
     return columns, rows
-
-
-def _cell(v: Any) -> str:
-    return "" if v is None else f"{v:.3f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
 
 
 def render_markdown(result: dict[str, Any]) -> str:
     """quality.md: what ran and where, then a table per query set (maps × metrics, radii as columns)."""
     tr, cfg, model = result["training"], result["config"], result["model"]
     pk = PERCENT_KEY[result["percent_of"]]
-    distance = "retrieved cell centre (φ⁻¹, the paper)" if result["distance"] == "cell" else "retrieved exact pose"
+    distance = (
+        "retrieved cell centre (φ⁻¹, the paper)"
+        if result["distance"] == "cell"
+        else "retrieved exact pose"
+    )
     lines = [
-        "# placecell quality benchmark", "",
+        "# placecell quality benchmark",
+        "",
         f"- command: `{result['command']}`",
         f"- machine: {provenance.describe(result['machine'])}",
         f"- dataset: `{result['dataset']['root']}`; {result['description']}",
@@ -110,12 +142,21 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"- training: {tr['epochs']} epochs of {tr['train_scans']} scans, batch {cfg['train']['batch_size']}, "
         f"seed {cfg['train']['seed']}; {tr['epoch_s'] or 0:.1f} s per epoch, {duration(tr['train_s'])} in all, "
         f"{tr['samples_per_s'] or 0:.1f} samples/s",
-        f"- scored: `{result['eval_file']}` (last.pt); distance: {distance}; Recall@1 % = {PERCENT_LABEL[pk]}", "",
+        f"- scored: `{result['eval_file']}` (last.pt); distance: {distance}; Recall@1 % = {PERCENT_LABEL[pk]}",
+        "",
     ]
     for qset in result["tables"]:
         columns, rows = table_rows(result, qset)
-        lines += [f"## {qset} queries", "", "| " + " | ".join(columns) + " |",
-                  "|---|---:|---|" + "---:|" * (len(columns) - 3)]
-        lines += ["| " + " | ".join(_cell(v) for v in r) + " |" for r in rows]
-        lines.append("")
+        lines += [
+            f"## {qset} queries",
+            "",
+            *markdown_table(
+                columns, rows, align="lrl" + "r" * (len(columns) - 3), cell=_cell, escape=False
+            ),
+            "",
+        ]
     return "\n".join(lines)
+
+
+def _cell(v: Any) -> str:
+    return fmt(v, missing="")

@@ -1,7 +1,7 @@
 """One configuration of a study, resumable: find its run folder, finish its training, evaluate it once.
 
 A study (a sweep, a quality run) keeps each configuration's run in its own folder
-``<study>/<name>-<timestamp>/``, made by :func:`placecell.train.train` with
+``<study>/<name>-<timestamp>/``, made by :func:`placecell.training.loop.train` with
 ``run.runs_dir=<study>`` and ``run.name=<name>``. Running the study again looks the folder up by
 name and does only what is missing:
 
@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from placecell.config import Config, ConfigError, load_config
-from placecell.data.record import DataError
-from placecell.report import info
+from placecell.config import Config, load_config
+from placecell.console import info
+from placecell.errors import ConfigError, DataError
 from placecell.runs import RunDir
 from placecell.training.snapshots import stop_status
 
@@ -40,8 +40,17 @@ EVAL_FOLDER = "eval-last"
 # weights whatever they are; snapshots are copies of the weights on the way), so a run made with other
 # values still counts as this configuration's run. The stop keys (max_steps, max_minutes) are checked
 # by training_done instead: a run stopped earlier than asked is resumed.
-NEUTRAL_KEYS = ("run.", "train.max_steps", "train.max_minutes", "train.checkpoint_every", "train.snapshot_every",
-                "train.log_every", "train.workers", "train.threads", "train.val_every")
+NEUTRAL_KEYS = (
+    "run.",
+    "train.max_steps",
+    "train.max_minutes",
+    "train.checkpoint_every",
+    "train.snapshot_every",
+    "train.log_every",
+    "train.workers",
+    "train.threads",
+    "train.val_every",
+)
 
 
 @dataclass
@@ -59,10 +68,15 @@ def read_json(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise DataError(path, f"cannot read the metrics file ({type(exc).__name__}: {exc})",
-                        "delete the run folder to redo this configuration") from None
+        raise DataError(
+            path,
+            f"cannot read the metrics file ({type(exc).__name__}: {exc})",
+            "delete the run folder to redo this configuration",
+        ) from None
     if not isinstance(data, dict):
-        raise DataError(path, "not a metrics object", "delete the run folder to redo this configuration")
+        raise DataError(
+            path, "not a metrics object", "delete the run folder to redo this configuration"
+        )
     return data
 
 
@@ -72,8 +86,11 @@ def run_folders(folder: Path, name: str) -> list[Path]:
     A folder holding ``last.pt`` beats one without; among equals the newest (its timestamp) wins.
     """
     pattern = re.compile(rf"^{re.escape(name)}-\d{{8}}-\d{{6}}(-\d+)?$")
-    found = [p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and pattern.match(p.name)] \
-        if folder.is_dir() else []
+    found = (
+        [p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and pattern.match(p.name)]
+        if folder.is_dir()
+        else []
+    )
     return sorted(found, key=lambda p: (RunDir(p).last.is_file(), p.name), reverse=True)
 
 
@@ -90,7 +107,9 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def config_differences(a: Config, b: Config) -> list[str]:
     """The keys (dotted) whose values differ between two configs, leaving out the NEUTRAL_KEYS."""
     fa, fb = _flat(a.model_dump(mode="json")), _flat(b.model_dump(mode="json"))
-    keys = sorted(k for k in set(fa) | set(fb) if not k.startswith(NEUTRAL_KEYS) and fa.get(k) != fb.get(k))
+    keys = sorted(
+        k for k in set(fa) | set(fb) if not k.startswith(NEUTRAL_KEYS) and fa.get(k) != fb.get(k)
+    )
     return [f"{k}: {fa.get(k)!r} in the run, {fb.get(k)!r} now" for k in keys]
 
 
@@ -98,9 +117,12 @@ def check_same_config(run: RunDir, cfg: Config) -> None:
     """Refuse to count a run made with other settings as this configuration's run."""
     diff = config_differences(load_config(run.config), cfg)
     if diff:
-        raise ConfigError(run.config, f"this run was made with other settings ({'; '.join(diff[:4])}"
-                          f"{' …' if len(diff) > 4 else ''})",
-                          "re-run the study with its original settings, or give it a new --out folder")
+        raise ConfigError(
+            run.config,
+            f"this run was made with other settings ({'; '.join(diff[:4])}"
+            f"{' …' if len(diff) > 4 else ''})",
+            "re-run the study with its original settings, or give it a new --out folder",
+        )
 
 
 def training_done(run: RunDir, cfg: Config) -> bool:
@@ -111,7 +133,11 @@ def training_done(run: RunDir, cfg: Config) -> bool:
     if not run.last.is_file() or not run.metrics_json.is_file():
         return False
     status = read_json(run.metrics_json).get("status", "")
-    limits = {stop_status(key, value) for key in ("max_steps", "max_minutes") if (value := getattr(cfg.train, key))}
+    limits = {
+        stop_status(key, value)
+        for key in ("max_steps", "max_minutes")
+        if (value := getattr(cfg.train, key))
+    }
     return status == "finished" or status in limits
 
 
@@ -132,8 +158,8 @@ def eval_device(cfg: Config) -> str:
 
 def ensure_run(cfg: Config, folder: Path, name: str) -> StudyRun:
     """Train (or resume) and evaluate configuration ``name`` in study folder ``folder``, doing only what is missing."""
-    from placecell.evaluate import evaluate_checkpoint
-    from placecell.train import train
+    from placecell.evaluation.evaluate import evaluate_checkpoint
+    from placecell.training.loop import train
 
     cfg = cfg.model_copy(deep=True)
     cfg.run.runs_dir, cfg.run.name = Path(folder), name
@@ -151,8 +177,12 @@ def ensure_run(cfg: Config, folder: Path, name: str) -> StudyRun:
         train(cfg, resume=run.root)
         action = "resumed"
     if not evaluated(run):
-        evaluate_checkpoint(run.last, out_dir=run.root / EVAL_FOLDER, device=eval_device(cfg),
-                            workers=cfg.train.workers)
+        evaluate_checkpoint(
+            run.last,
+            out_dir=run.root / EVAL_FOLDER,
+            device=eval_device(cfg),
+            workers=cfg.train.workers,
+        )
         action = "evaluated" if action == "skipped" else action
     return StudyRun(name, run.root, run.root / EVAL_FOLDER / "metrics.json", action)
 
@@ -170,9 +200,18 @@ def training_numbers(run_dir: Path) -> dict[str, Any]:
     seconds = [float(h["seconds"]) for h in data.get("history", [])]
     rates = [float(h["samples_per_s"]) for h in data.get("history", [])]
     return {
-        "metrics_file": str(path), "status": data.get("status"), "epochs": len(seconds),
-        "steps": data.get("steps"), "parameters": data.get("parameters"), "num_classes": data.get("num_classes"),
-        "train_scans": data.get("train_scans"), "epoch_s": sum(seconds) / len(seconds) if seconds else None,
-        "train_s": sum(seconds) if seconds else data.get("train_seconds"),  # stopped mid-epoch: no history
-        "samples_per_s": sum(r * s for r, s in zip(rates, seconds)) / sum(seconds) if seconds else None,
+        "metrics_file": str(path),
+        "status": data.get("status"),
+        "epochs": len(seconds),
+        "steps": data.get("steps"),
+        "parameters": data.get("parameters"),
+        "num_classes": data.get("num_classes"),
+        "train_scans": data.get("train_scans"),
+        "epoch_s": sum(seconds) / len(seconds) if seconds else None,
+        "train_s": sum(seconds)
+        if seconds
+        else data.get("train_seconds"),  # stopped mid-epoch: no history
+        "samples_per_s": sum(r * s for r, s in zip(rates, seconds)) / sum(seconds)
+        if seconds
+        else None,
     }

@@ -1,6 +1,6 @@
 """The paper's appendix sweep in one call: embedding size × point decimation × normalisation (× seeds).
 
-Every grid point is one run of :func:`placecell.train.train` in the sweep folder
+Every grid point is one run of :func:`placecell.training.loop.train` in the sweep folder
 (``<out>/emb512-dec20-normon-seed0-<timestamp>/``), evaluated once on its ``last.pt``
 (:mod:`placecell.studies.runner` makes both resumable). The table — the paper's layout: a row
 group per configuration with rows Recall@1 and Recall@1 %, a column per map, then epoch time,
@@ -28,22 +28,38 @@ import itertools
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
 from placecell import __version__
-from placecell import metrics as M
-from placecell.config import Config, ConfigError, load_config
-from placecell.data.record import DataError
-from placecell.report import info, warn
+from placecell.config import Config, load_config
+from placecell.console import info, warn
+from placecell.errors import ConfigError, DataError, PlacecellError
+from placecell.evaluation import metrics as M
+from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
 from placecell.runs import RunDir, atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.runner import EVAL_FOLDER, ensure_run, evaluated, read_json, run_folders, training_numbers
-from placecell.summary import PERCENT_KEY, PERCENT_LABEL
+from placecell.studies.runner import (
+    EVAL_FOLDER,
+    ensure_run,
+    evaluated,
+    read_json,
+    run_folders,
+    training_numbers,
+)
+from placecell.tables import duration, fmt, map_order, markdown_table, millions
 
-PAPER_MAP_ORDER = ("boston-seaport", "singapore-onenorth", "singapore-queenstown", "singapore-hollandvillage")
-SWITCH = {"on": True, "off": False, "true": True, "false": False, "1": True, "0": False, "yes": True, "no": False}
+SWITCH = {
+    "on": True,
+    "off": False,
+    "true": True,
+    "false": False,
+    "1": True,
+    "0": False,
+    "yes": True,
+    "no": False,
+}
 
 
 @dataclass(frozen=True)
@@ -61,14 +77,25 @@ class SweepPoint:
 
     def overrides(self) -> list[str]:
         """The config overrides that make this point out of the sweep's base config."""
-        return [f"model.embedding_dim={self.embedding}", f"augment.decimation={self.decimation}",
-                f"model.normalize={str(self.normalize).lower()}", f"train.seed={self.seed}"]
+        return [
+            f"model.embedding_dim={self.embedding}",
+            f"augment.decimation={self.decimation}",
+            f"model.normalize={str(self.normalize).lower()}",
+            f"train.seed={self.seed}",
+        ]
 
 
-def plan(embeddings: Sequence[int], decimations: Sequence[int], normalize: Sequence[bool],
-         seeds: Sequence[int]) -> list[SweepPoint]:
+def plan(
+    embeddings: Sequence[int],
+    decimations: Sequence[int],
+    normalize: Sequence[bool],
+    seeds: Sequence[int],
+) -> list[SweepPoint]:
     """The full grid, embedding size outermost (the paper's row order), duplicates dropped."""
-    points = [SweepPoint(e, d, n, s) for e, d, n, s in itertools.product(embeddings, decimations, normalize, seeds)]
+    points = [
+        SweepPoint(e, d, n, s)
+        for e, d, n, s in itertools.product(embeddings, decimations, normalize, seeds)
+    ]
     return list(dict.fromkeys(points))
 
 
@@ -80,7 +107,11 @@ def parse_ints(text: str, option: str, minimum: int = 1, example: str = "16,512,
         values = []
     if not values or min(values) < minimum:
         kind = "positive integers" if minimum == 1 else f"integers ≥ {minimum}"
-        raise ConfigError(option, f"expected a comma-separated list of {kind}, got {text!r}", f"e.g. {option} {example}")
+        raise ConfigError(
+            option,
+            f"expected a comma-separated list of {kind}, got {text!r}",
+            f"e.g. {option} {example}",
+        )
     return values
 
 
@@ -88,7 +119,11 @@ def parse_switches(text: str, option: str) -> list[bool]:
     """``"on,off"`` → ``[True, False]``."""
     words = [v.strip().lower() for v in text.split(",") if v.strip()]
     if not words or any(w not in SWITCH for w in words):
-        raise ConfigError(option, f"expected a comma-separated list of on/off, got {text!r}", f"e.g. {option} on,off")
+        raise ConfigError(
+            option,
+            f"expected a comma-separated list of on/off, got {text!r}",
+            f"e.g. {option} on,off",
+        )
     return [SWITCH[w] for w in words]
 
 
@@ -101,12 +136,20 @@ class GridPoint(Protocol):
     def overrides(self) -> list[str]: ...
 
 
-SWEEP_HINT = ("use --embedding, --decimation, --normalize, --seeds (train.seed in the config is the first seed) "
-              "and --dataroot instead")
+SWEEP_HINT = (
+    "use --embedding, --decimation, --normalize, --seeds (train.seed in the config is the first seed) "
+    "and --dataroot instead"
+)
 
 
-def point_configs(config: Path | str | None, dataroot: Path | str, points: Sequence[GridPoint],
-                  overrides: Sequence[str] = (), hint: str = SWEEP_HINT, study: str = "sweep") -> list[Config]:
+def point_configs(
+    config: Path | str | None,
+    dataroot: Path | str,
+    points: Sequence[GridPoint],
+    overrides: Sequence[str] = (),
+    hint: str = SWEEP_HINT,
+    study: str = "sweep",
+) -> list[Config]:
     """Every point's resolved config, all checked before any training starts.
 
     An override of a key the grid sets itself (or of ``data.dataroot``) is refused with ``hint``.
@@ -115,12 +158,20 @@ def point_configs(config: Path | str | None, dataroot: Path | str, points: Seque
     for item in overrides:
         if item.partition("=")[0].strip() in swept | {"data.dataroot"}:
             raise ConfigError(f"override {item!r}", f"the {study} sets this key itself", hint)
-    root = Path(dataroot).resolve()  # the runs' stored configs then compare equal from any working folder
-    return [load_config(config, [f"data.dataroot={root}", *p.overrides(), *overrides]) for p in points]
+    root = Path(
+        dataroot
+    ).resolve()  # the runs' stored configs then compare equal from any working folder
+    return [
+        load_config(config, [f"data.dataroot={root}", *p.overrides(), *overrides]) for p in points
+    ]
 
 
-def run_grid(points: Sequence[GridPoint], cfgs: Sequence[Config], out: Path,
-             write: Callable[[dict[str, str], dict[str, str]], None]) -> None:
+def run_grid(
+    points: Sequence[GridPoint],
+    cfgs: Sequence[Config],
+    out: Path,
+    write: Callable[[dict[str, str], dict[str, str]], None],
+) -> None:
     """Train and evaluate every point not done yet (:func:`ensure_run`), calling ``write(actions, errors)`` after each.
 
     A point whose training raises an error other than a data / config problem is recorded in
@@ -134,7 +185,7 @@ def run_grid(points: Sequence[GridPoint], cfgs: Sequence[Config], out: Path,
         info(f"[{i}/{len(points)}] {point.name}")
         try:
             actions[point.name] = ensure_run(cfg, out, point.name).action
-        except DataError:
+        except PlacecellError:
             raise
         except Exception as exc:  # noqa: BLE001 - one broken point must not lose the rest of the study
             errors[point.name] = f"{type(exc).__name__}: {exc}"
@@ -142,7 +193,9 @@ def run_grid(points: Sequence[GridPoint], cfgs: Sequence[Config], out: Path,
         write(actions, errors)
 
 
-def point_entry(out: Path, name: str, action: str | None, error: str | None) -> tuple[dict[str, Any], RunDir | None]:
+def point_entry(
+    out: Path, name: str, action: str | None, error: str | None
+) -> tuple[dict[str, Any], RunDir | None]:
     """A point's state from its run folder: status (pending / failed / done), run, training numbers.
 
     Returns the entry and, when the point is done (trained and evaluated), its run folder.
@@ -162,9 +215,17 @@ def point_entry(out: Path, name: str, action: str | None, error: str | None) -> 
     return entry, done
 
 
-def run_sweep(config: Path | str | None, dataroot: Path | str, points: Sequence[SweepPoint], out: Path,
-              overrides: Sequence[str] = (), *, query_set: str = "val", radius: float = 18.0,
-              command: str | None = None) -> dict[str, Any]:
+def run_sweep(
+    config: Path | str | None,
+    dataroot: Path | str,
+    points: Sequence[SweepPoint],
+    out: Path,
+    overrides: Sequence[str] = (),
+    *,
+    query_set: str = "val",
+    radius: float = 18.0,
+    command: str | None = None,
+) -> dict[str, Any]:
     """Train and evaluate every point not done yet; returns (and writes) the sweep's table as sweep.json's content.
 
     A point whose training raises an error other than a data / config problem is recorded as
@@ -172,38 +233,67 @@ def run_sweep(config: Path | str | None, dataroot: Path | str, points: Sequence[
     """
     out = Path(out)
     if not points:
-        raise ConfigError(out, "the sweep has no configurations", "give --embedding, --decimation and --normalize values")
+        raise ConfigError(
+            out,
+            "the sweep has no configurations",
+            "give --embedding, --decimation and --normalize values",
+        )
     cfgs = point_configs(config, dataroot, points, overrides)
-    header = {"command": command or provenance.command_line(), "machine": provenance.machine(),
-              "config": str(config) if config is not None else None, "dataroot": str(Path(dataroot).resolve()),
-              "overrides": list(overrides), "query_set": query_set, "radius": float(radius)}
-    run_grid(points, cfgs, out, lambda actions, errors: write_sweep(collect(out, points, header, actions, errors), out))
+    header = {
+        "command": command or provenance.command_line(),
+        "machine": provenance.machine(),
+        "config": str(config) if config is not None else None,
+        "dataroot": str(Path(dataroot).resolve()),
+        "overrides": list(overrides),
+        "query_set": query_set,
+        "radius": float(radius),
+    }
+    run_grid(
+        points,
+        cfgs,
+        out,
+        lambda actions, errors: write_sweep(collect(out, points, header, actions, errors), out),
+    )
     return read_json(out / "sweep.json")
 
 
-def collect(out: Path, points: Iterable[SweepPoint], header: dict[str, Any], actions: dict[str, str] | None = None,
-            errors: dict[str, str] | None = None) -> dict[str, Any]:
+def collect(
+    out: Path,
+    points: Iterable[SweepPoint],
+    header: dict[str, Any],
+    actions: dict[str, str] | None = None,
+    errors: dict[str, str] | None = None,
+) -> dict[str, Any]:
     """The sweep's result from the files in ``out``: per point its run's training and evaluation numbers."""
     qset, radius = header.get("query_set", "val"), float(header.get("radius", 18.0))
-    entries = [_entry(out, p, qset, radius, (actions or {}).get(p.name), (errors or {}).get(p.name)) for p in points]
+    entries = [
+        _entry(out, p, qset, radius, (actions or {}).get(p.name), (errors or {}).get(p.name))
+        for p in points
+    ]
     maps = sorted({m for e in entries for m in e.get("recall@1", {}) if m != "mean"}, key=map_order)
     done = [e for e in entries if e["status"] == "done"]
     return {
-        "format": "placecell-sweep", "version": 1, "placecell_version": __version__,
-        "updated": datetime.now(timezone.utc).isoformat(timespec="seconds"), **header,
+        "format": "placecell-sweep",
+        "version": 1,
+        "placecell_version": __version__,
+        "updated": datetime.now(UTC).isoformat(timespec="seconds"),
+        **header,
         "percent_of": done[0]["percent_of"] if done else None,
         "k_one_percent": done[0]["k_one_percent"] if done else None,
-        "maps": maps, "seeds": sorted({e["seed"] for e in entries}), "entries": entries,
+        "maps": maps,
+        "seeds": sorted({e["seed"] for e in entries}),
+        "entries": entries,
     }
 
 
-def map_order(name: str) -> tuple[int, str]:
-    """Sort key: the paper's column order for the nuScenes maps, then any other map by name."""
-    return (PAPER_MAP_ORDER.index(name) if name in PAPER_MAP_ORDER else len(PAPER_MAP_ORDER), name)
-
-
-def _entry(out: Path, point: SweepPoint, query_set: str, radius: float, action: str | None,
-           error: str | None) -> dict[str, Any]:
+def _entry(
+    out: Path,
+    point: SweepPoint,
+    query_set: str,
+    radius: float,
+    action: str | None,
+    error: str | None,
+) -> dict[str, Any]:
     """One point's row group from its run folder (status pending / failed / done)."""
     state, run = point_entry(out, point.name, action, error)
     entry: dict[str, Any] = {"name": point.name, **asdict(point), **state}
@@ -218,17 +308,24 @@ def _recalls(ev: dict[str, Any], path: Path, qset: str, radius: float) -> dict[s
     rk = M.radius_key(radius)
     sets = ev["metrics"]["sets"]
     if rk not in [M.radius_key(r) for r in ev["metrics"]["radii"]]:
-        raise DataError(path, f"the evaluation has no {radius:g} m radius (it has {ev['metrics']['radii']})",
-                        "pick a radius of the run's eval.radii")
+        raise DataError(
+            path,
+            f"the evaluation has no {radius:g} m radius (it has {ev['metrics']['radii']})",
+            "pick a radius of the run's eval.radii",
+        )
     if qset not in sets:
-        raise DataError(path, f"the evaluation has no {qset!r} queries (it has {', '.join(sets) or 'none'})",
-                        "pick --query-set val or test (the paper's tables use val)")
+        raise DataError(
+            path,
+            f"the evaluation has no {qset!r} queries (it has {', '.join(sets) or 'none'})",
+            "pick --query-set val or test (the paper's tables use val)",
+        )
     s = sets[qset]
     pk = PERCENT_KEY[ev.get("percent_of", "classes")]
     rows = {**s["maps"], "mean": s["mean"]}
     get = lambda mm, key: mm.get("radii", {}).get(rk, {}).get(key)  # noqa: E731
     return {
-        "eval_file": str(path), "percent_of": ev.get("percent_of", "classes"),
+        "eval_file": str(path),
+        "percent_of": ev.get("percent_of", "classes"),
         "k_one_percent": {name: mm["k"][pk] for name, mm in s["maps"].items()},
         "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
         "recall@1": {name: get(mm, "recall@1") for name, mm in rows.items()},
@@ -241,18 +338,42 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     """The paper's appendix layout: per configuration a Recall@1 row and a Recall@1 % row."""
     maps = result["maps"]
     many_seeds = len(result["seeds"]) > 1
-    columns = ["emb size", "point decim", "emb norm", *(["seed"] if many_seeds else []), "metric", *maps, "mean",
-               "epoch time (s)", "train time", "params", "status"]
+    columns = [
+        "emb size",
+        "point decim",
+        "emb norm",
+        *(["seed"] if many_seeds else []),
+        "metric",
+        *maps,
+        "mean",
+        "epoch time (s)",
+        "train time",
+        "params",
+        "status",
+    ]
     rows: list[list[Any]] = []
     for e in result["entries"]:
         tr = e.get("training") or {}
-        head = [e["embedding"], e["decimation"], "on" if e["normalize"] else "off", *([e["seed"]] if many_seeds else [])]
+        head = [
+            e["embedding"],
+            e["decimation"],
+            "on" if e["normalize"] else "off",
+            *([e["seed"]] if many_seeds else []),
+        ]
         blank = [""] * len(head)  # the second row of a group leaves the configuration cells empty
         status = e["status"] if e["status"] != "failed" else f"failed: {e.get('error', '')}"[:80]
         for j, (key, label) in enumerate((("recall@1", "Recall@1"), ("recall@1%", "Recall@1 %"))):
             values = [e.get(key, {}).get(m) for m in [*maps, "mean"]]
-            tail = ([_round(tr.get("epoch_s")), duration(tr.get("train_s")), millions(tr.get("parameters")), status]
-                    if j == 0 else ["", "", "", ""])
+            tail = (
+                [
+                    _round(tr.get("epoch_s")),
+                    duration(tr.get("train_s")),
+                    millions(tr.get("parameters")),
+                    status,
+                ]
+                if j == 0
+                else ["", "", "", ""]
+            )
             rows.append([*(head if j == 0 else blank), label, *values, *tail])
     return columns, rows
 
@@ -260,28 +381,6 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
 def _round(v: float | None) -> int | None:
     """Whole seconds, as the paper's table."""
     return None if v is None else int(round(float(v)))
-
-
-def duration(seconds: float | None) -> str | None:
-    """45 s, 12.5 min, 6.1 h."""
-    if seconds is None:
-        return None
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    return f"{seconds / 60:.1f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"
-
-
-def millions(n: int | None) -> str | None:
-    """Parameter counts as the paper writes them: 10.3M, 0.36M (and 52.1k for tiny models)."""
-    if n is None:
-        return None
-    if n >= 1e6:
-        return f"{n / 1e6:.1f}M"
-    return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}k" if n >= 1e3 else str(n)
-
-
-def _cell(v: Any) -> str:
-    return "" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
 def render_markdown(result: dict[str, Any]) -> str:
@@ -293,7 +392,8 @@ def render_markdown(result: dict[str, Any]) -> str:
     done = sum(e["status"] == "done" for e in result["entries"])
     tr = next((e["training"] for e in result["entries"] if e.get("training")), {})
     lines = [
-        "# placecell hyperparameter sweep (the paper's appendix table)", "",
+        "# placecell hyperparameter sweep (the paper's appendix table)",
+        "",
         f"- command: `{result['command']}`",
         f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
         f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
@@ -303,12 +403,19 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"{tr.get('num_classes', '?')} classes; each model scored on its last.pt",
         "- epoch time: mean training-loop time per epoch; train time: their sum (no validation, no checkpoints)",
         f"- machine: {provenance.describe(result['machine'])}",
-        f"- numbers read from each run's `metrics.json` and `eval-last/metrics.json`; updated {result['updated']}", "",
-        "| " + " | ".join(columns) + " |",
-        "|" + "|".join("---:" if c not in ("emb norm", "metric", "status") else "---" for c in columns) + "|",
+        f"- numbers read from each run's `metrics.json` and `eval-last/metrics.json`; updated {result['updated']}",
+        "",
+        *markdown_table(columns, rows, align=_align, cell=_cell),
     ]
-    lines += ["| " + " | ".join(_cell(v).replace("|", "\\|") for v in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def _align(column: str) -> str:
+    return "l" if column in ("emb norm", "metric", "status") else "r"
+
+
+def _cell(v: Any) -> str:
+    return fmt(v, missing="", thousands=False)
 
 
 def write_sweep(result: dict[str, Any], out: Path) -> None:

@@ -1,4 +1,4 @@
-"""The parts of the training loop in :mod:`placecell.train`, one idea per module.
+"""The parts of the training loop in :mod:`placecell.training.loop`, one idea per module.
 
 ``objectives`` (what a batch costs: masked cross-entropy or triplet loss, and which batches it
 wants), ``samplers`` (shuffled or place-grouped batches, resumable), ``views`` (a scan as its

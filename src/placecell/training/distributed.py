@@ -68,7 +68,9 @@ def pick_device(requested: str, dist: Dist) -> torch.device:
         requested = "cuda" if torch.cuda.is_available() else "cpu"
     if requested == "cuda":
         if not torch.cuda.is_available():
-            raise RuntimeError("train.device=cuda but no CUDA device is available; use train.device=cpu")
+            raise RuntimeError(
+                "train.device=cuda but no CUDA device is available; use train.device=cpu"
+            )
         torch.cuda.set_device(dist.local_rank)
         return torch.device("cuda", dist.local_rank)
     return torch.device("cpu")

@@ -10,9 +10,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from placecell.evaluate import json_safe
-from placecell.report import warn
-from placecell.runs import RunDir, RunLog, atomic_write_json, atomic_write_text
+from placecell.console import warn
+from placecell.runs import RunDir, RunLog, atomic_write_json, atomic_write_text, json_safe
+from placecell.tables import MISSING, fmt, markdown_table
 from placecell.training.data import Failure
 
 MAX_LISTED = 50  # scans named in metrics.json per kind of problem list
@@ -62,13 +62,23 @@ class Logbook:
             key = entry["problem"].split(":")[0]
             by_problem[key] = by_problem.get(key, 0) + entry["count"]
         scans = [{"token": t, **e} for t, e in list(self.failures.items())[:MAX_LISTED]]
-        return {"count": sum(e["count"] for e in self.failures.values()), "scans_affected": len(self.failures),
-                "by_problem": by_problem, "scans": scans}
+        return {
+            "count": sum(e["count"] for e in self.failures.values()),
+            "scans_affected": len(self.failures),
+            "by_problem": by_problem,
+            "scans": scans,
+        }
 
     def write_metrics(self, status: str, best: dict[str, Any]) -> None:
         """Rewrite metrics.json and metrics.md from the run's state (atomically, every epoch)."""
-        data = {"kind": "train", "status": status, **self.summary, "best": best,
-                "load_failures": self.failure_summary(), "history": self.history}
+        data = {
+            "kind": "train",
+            "status": status,
+            **self.summary,
+            "best": best,
+            "load_failures": self.failure_summary(),
+            "history": self.history,
+        }
         atomic_write_json(self.run.metrics_json, json_safe(data))
         atomic_write_text(self.run.metrics_md, render_markdown(data))
 
@@ -86,8 +96,10 @@ class Logbook:
 
 def epoch_line(record: dict[str, Any]) -> str:
     """The train.log line of a finished epoch."""
-    return (f"epoch {record['epoch']} done: loss {record['loss']:.4f} accuracy {record['accuracy']:.3f} "
-            f"lr {record['lr']:.3g} {record['samples_per_s']:.1f} samples/s ({record['seconds']:.1f} s)")
+    return (
+        f"epoch {record['epoch']} done: loss {record['loss']:.4f} accuracy {record['accuracy']:.3f} "
+        f"lr {record['lr']:.3g} {record['samples_per_s']:.1f} samples/s ({record['seconds']:.1f} s)"
+    )
 
 
 def render_markdown(data: dict[str, Any]) -> str:
@@ -105,15 +117,26 @@ def render_markdown(data: dict[str, Any]) -> str:
         f"- scan load failures: {fails['count']} ({fails['scans_affected']} scans, replaced); "
         f"skipped at listing: {data.get('listing_problems', {}).get('count', 0)}",
         "",
-        "| epoch | step | loss | accuracy | lr | samples/s | val Recall@1 (18 m) |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        *markdown_table(
+            ["epoch", "step", "loss", "accuracy", "lr", "samples/s", "val Recall@1 (18 m)"],
+            [
+                [
+                    h["epoch"],
+                    h["step"],
+                    f"{h['loss']:.4f}",
+                    f"{h['accuracy']:.3f}",
+                    f"{h['lr']:.3g}",
+                    f"{h['samples_per_s']:.1f}",
+                    _fmt((h.get("val") or {}).get("recall@1/18m")),
+                ]
+                for h in data["history"]
+            ],
+            align="r" * 7,
+            cell=str,
+        ),
     ]
-    for h in data["history"]:
-        val = (h.get("val") or {}).get("recall@1/18m")
-        lines.append(f"| {h['epoch']} | {h['step']} | {h['loss']:.4f} | {h['accuracy']:.3f} | {h['lr']:.3g} "
-                     f"| {h['samples_per_s']:.1f} | {_fmt(val)} |")
     return "\n".join(lines) + "\n"
 
 
 def _fmt(v: Any) -> str:
-    return f"{v:.3f}" if isinstance(v, float) and math.isfinite(v) else "–"
+    return fmt(v) if isinstance(v, float) else MISSING

@@ -1,4 +1,5 @@
-"""Training objectives: what a batch costs. The trainer is the same for all; an objective overrides two hooks.
+"""Training objectives: what a batch costs. The trainer is the same for all;
+an objective overrides two hooks.
 
 * ``batches(positions, ...)`` — which scans share a batch (:mod:`placecell.training.samplers`);
 * ``loss(model, batch) -> StepResult`` — the differentiable loss of one batch, and how many of its
@@ -31,34 +32,13 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
-from placecell.losses import build_loss
+from placecell.config import ContrastiveConfig
 from placecell.training.samplers import EpochBatches, PlaceBatches, ShuffledBatches
 
 if TYPE_CHECKING:
-    from placecell.config import Config
-    from placecell.labels import ClassSpace
     from placecell.training.data import Batch
-
-
-class ContrastiveConfig(BaseModel):
-    """Triplet settings (``train.objective=contrastive``); defaults: MinkLoc3D's margin, 10 m / 25 m."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    positive_radius: float = Field(10.0, gt=0, description="same map and within this many metres: a positive")
-    negative_radius: float = Field(25.0, gt=0, description="another map or beyond this many metres: a negative")
-    margin: float = Field(0.2, gt=0, description="triplet margin on Euclidean embedding distances")
-    scans_per_place: int = Field(2, ge=2, description="K scans per place in a batch (batch = P places × K)")
-
-    @model_validator(mode="after")
-    def _check(self) -> ContrastiveConfig:
-        if self.negative_radius < self.positive_radius:
-            raise ValueError(f"negative_radius ({self.negative_radius}) must be at least positive_radius "
-                             f"({self.positive_radius})")
-        return self
 
 
 @dataclass
@@ -76,8 +56,9 @@ class Objective(nn.Module):
     name: ClassVar[str]
     has_head: ClassVar[bool]
 
-    def batches(self, positions: np.ndarray, batch_size: int, world_size: int, rank: int,
-                seed: int) -> EpochBatches:
+    def batches(
+        self, positions: np.ndarray, batch_size: int, world_size: int, rank: int, seed: int
+    ) -> EpochBatches:
         """The batch sampler over the training scans at ``positions`` (N, 3: x, y, map id)."""
         return ShuffledBatches(len(positions), batch_size, world_size, rank, seed)
 
@@ -113,20 +94,35 @@ class ContrastiveObjective(Objective):
         from pytorch_metric_learning.losses import TripletMarginLoss
 
         self.cfg = cfg
-        distance = LpDistance(normalize_embeddings=False)  # the model's own embedding, as retrieval sees it
+        distance = LpDistance(
+            normalize_embeddings=False
+        )  # the model's own embedding, as retrieval sees it
         self.miner = ProximityBatchHardMiner(distance=distance)
         self.triplet = TripletMarginLoss(margin=cfg.margin, distance=distance)
 
-    def batches(self, positions: np.ndarray, batch_size: int, world_size: int, rank: int,
-                seed: int) -> EpochBatches:
-        return PlaceBatches(positions[:, :2], positions[:, 2].astype(np.int64), batch_size,
-                            self.cfg.scans_per_place, self.cfg.positive_radius, world_size, rank, seed)
+    def batches(
+        self, positions: np.ndarray, batch_size: int, world_size: int, rank: int, seed: int
+    ) -> EpochBatches:
+        return PlaceBatches(
+            positions[:, :2],
+            positions[:, 2].astype(np.int64),
+            batch_size,
+            self.cfg.scans_per_place,
+            self.cfg.positive_radius,
+            world_size,
+            rank,
+            seed,
+        )
 
     def loss(self, model: nn.Module, batch: Batch) -> StepResult:
         emb, _ = model(batch.points)
         emb = emb.float()
-        pos, neg = proximity_masks(batch.positions, self.cfg.positive_radius, self.cfg.negative_radius)
-        with torch.autocast(emb.device.type, enabled=False):  # distances in float32 under bf16 autocast
+        pos, neg = proximity_masks(
+            batch.positions, self.cfg.positive_radius, self.cfg.negative_radius
+        )
+        with torch.autocast(
+            emb.device.type, enabled=False
+        ):  # distances in float32 under bf16 autocast
             loss = self.triplet(emb, indices_tuple=self.miner(emb, pos, neg))
         with torch.no_grad():
             d = torch.cdist(emb, emb).fill_diagonal_(float("inf"))
@@ -136,7 +132,8 @@ class ContrastiveObjective(Objective):
 
 
 class ProximityBatchHardMiner(nn.Module):
-    """pytorch-metric-learning's ``BatchHardMiner`` with positive / negative pairs from masks, not labels.
+    """pytorch-metric-learning's ``BatchHardMiner`` with positive / negative pairs from
+    masks, not labels.
 
     Label equality cannot say "within 10 m": that relation is not transitive, and pairs between
     10 and 25 m must be neither. The masks give the pairs; the miner's own per-row hard mining,
@@ -150,7 +147,9 @@ class ProximityBatchHardMiner(nn.Module):
 
         self.inner = BatchHardMiner(**kwargs)
 
-    def forward(self, embeddings: Tensor, positives: Tensor, negatives: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def forward(
+        self, embeddings: Tensor, positives: Tensor, negatives: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
         m = self.inner
         m.reset_stats()
         with torch.no_grad():
@@ -164,38 +163,13 @@ class ProximityBatchHardMiner(nn.Module):
         return out
 
 
-def proximity_masks(positions: Tensor, positive_radius: float, negative_radius: float) -> tuple[Tensor, Tensor]:
-    """(B, B) positive and negative masks from positions (B, 3: x, y, map id); never a scan with itself."""
+def proximity_masks(
+    positions: Tensor, positive_radius: float, negative_radius: float
+) -> tuple[Tensor, Tensor]:
+    """(B, B) positive and negative masks from positions (B, 3: x, y, map id);
+    never a scan with itself."""
     xy, maps = positions[:, :2].double(), positions[:, 2]
     d = torch.cdist(xy, xy)
     same = maps[:, None] == maps[None, :]
     eye = torch.eye(len(positions), dtype=torch.bool, device=positions.device)
     return same & (d <= positive_radius) & ~eye, (~same | (d > negative_radius)) & ~eye
-
-
-OBJECTIVES: dict[str, type[Objective]] = {"classification": ClassificationObjective,
-                                          "contrastive": ContrastiveObjective}
-
-
-def has_head(cfg: Config) -> bool:
-    """Whether the run's model has a class decoder (what :func:`placecell.models.build_model` needs);
-    with ``train.head=sampled`` the class rows live outside the model."""
-    return OBJECTIVES[cfg.train.objective].has_head and cfg.train.head == "full"
-
-
-def build_objective(cfg: Config, classes: ClassSpace, dim: int | None = None) -> Objective:
-    """The objective ``cfg.train.objective`` names, with its loss built from the config.
-
-    ``train.head=sampled`` needs ``dim`` (the model's embedding size) for its
-    :class:`~placecell.heads.PartialFCHead` (:mod:`placecell.training.sampled_head`).
-    """
-    if cfg.train.objective == "contrastive":
-        return ContrastiveObjective(cfg.contrastive)
-    if cfg.train.head == "sampled":
-        from placecell.training.sampled_head import build_partial_fc
-
-        if dim is None:
-            raise ValueError("train.head=sampled: build_objective needs the embedding dim")
-        return build_partial_fc(cfg, classes, dim)
-    neighbours = classes.neighbour_table(cfg.loss.neighbour_radius)  # once per run
-    return ClassificationObjective(build_loss(cfg.loss, cfg.model.head, neighbours))

@@ -24,17 +24,25 @@ def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     params = list(params)
     if cfg.optimizer in ("adam", "adamw"):
         kind = torch.optim.Adam if cfg.optimizer == "adam" else torch.optim.AdamW
-        return kind(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused_supported(params) and cfg.fused)
+        return kind(
+            params,
+            lr=cfg.lr,
+            weight_decay=cfg.weight_decay,
+            fused=fused_supported(params) and cfg.fused,
+        )
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
 def build_row_optimizer(head, cfg: TrainConfig) -> torch.optim.Optimizer:
     """The lazy twin of :func:`build_optimizer` for a sampled head's rows (``train.head=sampled``):
-    adam → :class:`~placecell.heads.RowAdam`, adamw → its decoupled form, sgd → :class:`~placecell.heads.RowSGD`."""
-    from placecell.heads import RowAdam, RowSGD
+    adam → :class:`~placecell.models.partial_fc.RowAdam`, adamw → its decoupled form, sgd →
+    :class:`~placecell.models.partial_fc.RowSGD`."""
+    from placecell.models.partial_fc import RowAdam, RowSGD
 
     if cfg.optimizer in ("adam", "adamw"):
-        return RowAdam(head, lr=cfg.lr, weight_decay=cfg.weight_decay, decoupled=cfg.optimizer == "adamw")
+        return RowAdam(
+            head, lr=cfg.lr, weight_decay=cfg.weight_decay, decoupled=cfg.optimizer == "adamw"
+        )
     return RowSGD(head, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
@@ -42,11 +50,14 @@ def fused_supported(params: list) -> bool:
     """Whether the fused Adam kernel takes these parameters (floating point, on CPU or CUDA)."""
     tensors = [p["params"] if isinstance(p, dict) else [p] for p in params]
     flat = [t for group in tensors for t in group]
-    return bool(flat) and all(t.is_floating_point() and t.device.type in ("cpu", "cuda") for t in flat)
+    return bool(flat) and all(
+        t.is_floating_point() and t.device.type in ("cpu", "cuda") for t in flat
+    )
 
 
 class LRFactor:
-    """The multiplier of the base learning rate at a global step (a callable object, so it pickles)."""
+    """The multiplier of the base learning rate at a global step
+    (a callable object, so it pickles)."""
 
     def __init__(self, cfg: TrainConfig, steps_per_epoch: int) -> None:
         self.kind = cfg.scheduler

@@ -1,29 +1,31 @@
 """``train.head=sampled``: the Partial FC head in the training loop, and its sharded checkpoint.
 
 The model is built without its dense decoder (``PlaceModel.head is None``); the class rows live
-in a :class:`~placecell.heads.PartialFCHead` outside the DDP-wrapped backbone, sharded over the
-torchrun ranks, and are updated by a lazy row optimiser (:class:`~placecell.heads.RowAdam` for
-``train.optimizer`` adam/adamw, :class:`~placecell.heads.RowSGD` for sgd) on the run's
-learning-rate schedule. The backbone keeps its normal optimiser. Validation and evaluation use
-embeddings only, so they never see the head.
+in a :class:`~placecell.models.partial_fc.PartialFCHead` outside the DDP-wrapped backbone, sharded
+over the torchrun ranks, and are updated by a lazy row optimiser
+(:class:`~placecell.models.partial_fc.RowAdam` for ``train.optimizer`` adam/adamw,
+:class:`~placecell.models.partial_fc.RowSGD` for sgd) on the run's learning-rate schedule. The
+backbone keeps its normal optimiser. Validation and evaluation use embeddings only, so they never
+see the head.
 
 ``train.extra_classes`` pads the head with synthetic distractor cells (a ``roads`` layout of
-:func:`~placecell.heads.scale_layouts.grid_layout` on a virtual map with no scans): classes
-``C .. C+E-1`` that are only ever negatives. This is how a real training run holds 10⁶–10⁷
-rows on a small world; the run's :class:`~placecell.labels.ClassSpace` (what checkpoints store
-and evaluation checks) stays the real one.
+:func:`~placecell.models.partial_fc.scale_layouts.grid_layout` on a virtual map with no scans):
+classes ``C .. C+E-1`` that are only ever negatives. This is how a real training run holds 10⁶–10⁷
+rows on a small world; the run's :class:`~placecell.places.labels.ClassSpace` (what checkpoints
+store and evaluation checks) stays the real one.
 
 Checkpoint: every rank writes its shard (``PartialFCHead.state_dict()``, format
-:data:`placecell.heads.shards.FORMAT`) to ``checkpoints/last.head-<step>.rank<r>-of-<W>.pt``
-(atomically, streamed to disk: a 10⁶-row shard is 6 GB), then rank 0 writes ``last.pt`` naming
-those files, then removes older shards. A crash at any point leaves a ``last.pt`` whose shard
-files exist. ``last.pt`` stays loadable by ``load_trained`` without them. Resuming with another
-number of ranks re-shards the saved shards (:func:`placecell.heads.reshard`, memory-mapped).
+:data:`placecell.models.partial_fc.shards.FORMAT`) to
+``checkpoints/last.head-<step>.rank<r>-of-<W>.pt`` (atomically, streamed to disk: a 10⁶-row shard is
+6 GB), then rank 0 writes ``last.pt`` naming those files, then removes older shards. A crash at any
+point leaves a ``last.pt`` whose shard files exist. ``last.pt`` stays loadable by ``load_trained``
+without them. Resuming with another number of ranks re-shards the saved shards
+(:func:`placecell.models.partial_fc.reshard`, memory-mapped).
 
 Example::
 
     from placecell.config import load_config
-    from placecell.train import train
+    from placecell.training.loop import train
     run = train(load_config("configs/lite.yaml", ["train.head=sampled", "train.extra_classes=1000000"]))
 """
 
@@ -38,16 +40,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from placecell.heads import PartialFCHead, reshard
-from placecell.heads.scale_layouts import grid_layout
-from placecell.heads.shards import FORMAT
-from placecell.training.checkpoint import CheckpointError, scheduler_state
+from placecell.errors import CheckpointError
+from placecell.models.partial_fc import PartialFCHead, reshard
+from placecell.models.partial_fc.scale_layouts import grid_layout
+from placecell.models.partial_fc.shards import FORMAT
+from placecell.training.checkpoint import scheduler_state
 from placecell.training.objectives import Objective, StepResult
 from placecell.training.optim import build_row_optimizer, build_scheduler
 
 if TYPE_CHECKING:
     from placecell.config import Config, TrainConfig
-    from placecell.labels import ClassSpace
+    from placecell.places.labels import ClassSpace
     from placecell.training.data import Batch
 
 SHARD = re.compile(r"^last\.head-(\d+)\.rank(\d+)-of-(\d+)\.pt$")
@@ -58,8 +61,9 @@ def shard_name(step: int, rank: int, world_size: int) -> str:
     return f"last.head-{step:07d}.rank{rank}-of-{world_size}.pt"
 
 
-def padded_tables(classes: ClassSpace, radius: int, hard: bool, extra: int,
-                  seed: int) -> tuple[int, np.ndarray, np.ndarray | None]:
+def padded_tables(
+    classes: ClassSpace, radius: int, hard: bool, extra: int, seed: int
+) -> tuple[int, np.ndarray, np.ndarray | None]:
     """``(num_classes, neighbours, hard_neighbours)`` of the head: the real classes ``0..C-1``,
     then ``extra`` synthetic cells on their own map (their ids offset by C), int32 tables."""
     spaces = [classes] + ([grid_layout(extra, maps=1, seed=seed)] if extra else [])
@@ -101,10 +105,21 @@ class PartialFCObjective(Objective):
 def build_partial_fc(cfg: Config, classes: ClassSpace, dim: int) -> PartialFCObjective:
     """The objective of ``train.head=sampled``: margin and scale from ``model.head`` / ``loss``."""
     t = cfg.train
-    total, nb, hard = padded_tables(classes, cfg.loss.neighbour_radius, t.hard_negatives, t.extra_classes, t.seed)
+    total, nb, hard = padded_tables(
+        classes, cfg.loss.neighbour_radius, t.hard_negatives, t.extra_classes, t.seed
+    )
     margin = "none" if cfg.model.head == "linear" else cfg.model.head
-    head = PartialFCHead(dim, total, nb, hard_neighbours=hard, sample_rate=t.sample_rate, margin=margin,
-                         scale=cfg.loss.scale, m=cfg.loss.margin, seed=t.seed)
+    head = PartialFCHead(
+        dim,
+        total,
+        nb,
+        hard_neighbours=hard,
+        sample_rate=t.sample_rate,
+        margin=margin,
+        scale=cfg.loss.scale,
+        m=cfg.loss.margin,
+        seed=t.seed,
+    )
     return PartialFCObjective(head)
 
 
@@ -123,24 +138,38 @@ class RowTraining:
     def summary(self) -> dict[str, Any]:
         """What metrics.json says about the head."""
         h = self.head
-        return {"kind": "sampled", "classes": h.num_classes, "sample_rate": h.sample_rate,
-                "hard_negatives": h.hard_neighbours is not None, "margin": h.margin,
-                "optimizer": type(self.optimizer).__name__, "shard_classes": h.num_local,
-                "state_bytes_per_class": h.state_bytes() / max(h.num_local, 1),
-                "table_bytes_per_class": h.table_bytes() / max(h.num_classes, 1)}
+        return {
+            "kind": "sampled",
+            "classes": h.num_classes,
+            "sample_rate": h.sample_rate,
+            "hard_negatives": h.hard_neighbours is not None,
+            "margin": h.margin,
+            "optimizer": type(self.optimizer).__name__,
+            "shard_classes": h.num_local,
+            "state_bytes_per_class": h.state_bytes() / max(h.num_local, 1),
+            "table_bytes_per_class": h.table_bytes() / max(h.num_classes, 1),
+        }
 
     # checkpoint ------------------------------------------------------------------------------
     def save_shard(self, checkpoints: Path, step: int) -> dict[str, Any]:
-        """Write this rank's shard; returns what ``last.pt`` records about the head (every rank's files)."""
+        """Write this rank's shard; returns what ``last.pt`` records about the head
+        (every rank's files)."""
         comm = self.head.comm
         _stream_save(self.head.state_dict(), checkpoints / shard_name(step, comm.rank, comm.size))
-        return {"format": FORMAT, "step": step, "world_size": comm.size, "num_classes": self.head.num_classes,
-                "files": [shard_name(step, r, comm.size) for r in range(comm.size)],
-                "optimizer": self.optimizer.state_dict(), "scheduler": scheduler_state(self.scheduler)}
+        return {
+            "format": FORMAT,
+            "step": step,
+            "world_size": comm.size,
+            "num_classes": self.head.num_classes,
+            "files": [shard_name(step, r, comm.size) for r in range(comm.size)],
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": scheduler_state(self.scheduler),
+        }
 
     @staticmethod
     def prune(checkpoints: Path, step: int) -> None:
-        """Remove the shards of steps before ``step`` (called by rank 0 once ``last.pt`` names the new ones)."""
+        """Remove the shards of steps before ``step``
+        (called by rank 0 once ``last.pt`` names the new ones)."""
         for path in checkpoints.glob("last.head-*.pt"):
             m = SHARD.match(path.name)
             if m and int(m.group(1)) < step:
@@ -150,13 +179,20 @@ class RowTraining:
         """Load this rank's rows (re-sharded when the checkpoint had another number of ranks)."""
         meta = ckpt.get("head")
         if meta is None:
-            raise CheckpointError(path, "the checkpoint has no sampled head (it was trained with train.head=full)",
-                                  "resume with the run's own config or start a new run")
+            raise CheckpointError(
+                path,
+                "the checkpoint has no sampled head (it was trained with train.head=full)",
+                "resume with the run's own config or start a new run",
+            )
         files = [path.parent / name for name in meta["files"]]
         missing = [f.name for f in files if not f.is_file()]
         if missing:
-            raise CheckpointError(path, f"the sampled head's shard files {missing} are missing (head shards are "
-                                  "kept beside last.pt only)", "resume from the run folder (its checkpoints/last.pt)")
+            raise CheckpointError(
+                path,
+                f"the sampled head's shard files {missing} are missing (head shards are "
+                "kept beside last.pt only)",
+                "resume from the run folder (its checkpoints/last.pt)",
+            )
         comm = self.head.comm
         if meta["world_size"] == comm.size:
             state = _load_shard(files[comm.rank])
@@ -165,14 +201,16 @@ class RowTraining:
         try:
             self.head.load_state_dict(state)
         except ValueError as exc:
-            raise CheckpointError(files[0], f"the head shard does not fit: {exc}", "start a new run") from None
+            raise CheckpointError(
+                files[0], f"the head shard does not fit: {exc}", "start a new run"
+            ) from None
         self.optimizer.load_state_dict(meta["optimizer"])
         self.scheduler.load_state_dict(meta["scheduler"])
 
 
 def _stream_save(obj: Any, path: Path) -> None:
-    """``torch.save`` straight to a temporary file, then ``os.replace``: atomic, and no in-memory copy
-    of a multi-GB shard (which :func:`placecell.runs.atomic_torch_save` would make)."""
+    """``torch.save`` straight to a temporary file, then ``os.replace``: atomic, and no in-memory
+    copy of a multi-GB shard (which :func:`placecell.runs.atomic_torch_save` would make)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:
@@ -189,5 +227,8 @@ def _load_shard(path: Path) -> dict[str, Any]:
     try:
         return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except Exception as exc:
-        raise CheckpointError(path, f"cannot read the head shard ({type(exc).__name__}: {exc})",
-                              "resume from an intact run folder or start a new run") from None
+        raise CheckpointError(
+            path,
+            f"cannot read the head shard ({type(exc).__name__}: {exc})",
+            "resume from an intact run folder or start a new run",
+        ) from None

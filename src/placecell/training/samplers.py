@@ -1,4 +1,5 @@
-"""Which scans go into each training batch: shuffled (classification) or places with positives (triplets).
+"""Which scans go into each training batch:
+shuffled (classification) or places with positives (triplets).
 
 Both are batch samplers of one rank's share of an epoch, fixed by ``(seed, epoch)`` alone, that
 resume mid-epoch by skipping the batches already done (``set_epoch(epoch, skip)``):
@@ -31,7 +32,8 @@ from torch.utils.data import DistributedSampler
 
 
 class EpochBatches(torch.utils.data.Sampler):
-    """Base: this rank's batches (lists of dataset indices) of epoch ``epoch``, after ``skip`` done ones."""
+    """Base: this rank's batches (lists of dataset indices) of epoch ``epoch``,
+    after ``skip`` done ones."""
 
     def __init__(self, seed: int) -> None:
         self.seed, self.epoch, self.skip = seed, 0, 0
@@ -57,11 +59,14 @@ class EpochBatches(torch.utils.data.Sampler):
 class ShuffledBatches(EpochBatches):
     """Full batches of this rank's share of the ``(seed, epoch)`` permutation of ``n`` samples."""
 
-    def __init__(self, n: int, batch_size: int, world_size: int = 1, rank: int = 0, seed: int = 0) -> None:
+    def __init__(
+        self, n: int, batch_size: int, world_size: int = 1, rank: int = 0, seed: int = 0
+    ) -> None:
         super().__init__(seed)
         self.batch_size = batch_size
-        self.order = DistributedSampler(range(n), num_replicas=world_size, rank=rank, shuffle=True, seed=seed,
-                                        drop_last=True)
+        self.order = DistributedSampler(
+            range(n), num_replicas=world_size, rank=rank, shuffle=True, seed=seed, drop_last=True
+        )
 
     @property
     def steps(self) -> int:
@@ -74,20 +79,38 @@ class ShuffledBatches(EpochBatches):
 
 
 class PlaceBatches(EpochBatches):
-    """Batches of ``batch_size / per_place`` anchors, each with ``per_place − 1`` positives within ``radius``.
+    """Batches of ``batch_size / per_place`` anchors,
+    each with ``per_place − 1`` positives within ``radius``.
 
     ``xy`` (N, 2) are the scans' positions in their map's frame and ``maps`` (N,) their map ids;
     scans of different maps are never positives. An epoch holds about one batch per
     ``batch_size`` anchor scans (at least one per rank while any batch can be formed).
     """
 
-    def __init__(self, xy: np.ndarray, maps: np.ndarray, batch_size: int, per_place: int, radius: float,
-                 world_size: int = 1, rank: int = 0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        xy: np.ndarray,
+        maps: np.ndarray,
+        batch_size: int,
+        per_place: int,
+        radius: float,
+        world_size: int = 1,
+        rank: int = 0,
+        seed: int = 0,
+    ) -> None:
         super().__init__(seed)
         if per_place < 2 or batch_size % per_place:
-            raise ValueError(f"batch_size ({batch_size}) must be a multiple of scans per place ({per_place} >= 2)")
+            raise ValueError(
+                f"batch_size ({batch_size}) must be a multiple of scans "
+                f"per place ({per_place} >= 2)"
+            )
         xy, maps = np.asarray(xy, dtype=np.float64), np.asarray(maps)
-        self.batch_size, self.per_place, self.world_size, self.rank = batch_size, per_place, world_size, rank
+        self.batch_size, self.per_place, self.world_size, self.rank = (
+            batch_size,
+            per_place,
+            world_size,
+            rank,
+        )
         self.positives = _neighbours(xy, maps, radius)
         self.anchors = np.flatnonzero([len(p) >= per_place - 1 for p in self.positives])
         self._steps = len(self.anchors) // (batch_size * world_size)
@@ -110,13 +133,19 @@ class PlaceBatches(EpochBatches):
             tried = 0  # anchors looked at since the last one that fitted
             while len(batch) < self.batch_size:
                 if not order:
-                    order = rng.permutation(self.anchors).tolist()[::-1]  # pop() from the end = permutation order
+                    order = rng.permutation(self.anchors).tolist()[
+                        ::-1
+                    ]  # pop() from the end = permutation order
                 if tried > len(self.anchors):
-                    raise ValueError(f"cannot fill a batch with {self.batch_size // self.per_place} disjoint groups "
-                                     f"of {self.per_place} scans within the positive radius")
+                    raise ValueError(
+                        f"cannot fill a batch with {self.batch_size // self.per_place} disjoint "
+                        f"groups of {self.per_place} scans within the positive radius"
+                    )
                 a = order.pop()
                 tried += 1
-                free = [j for j in self.positives[a] if j not in members] if a not in members else []
+                free = (
+                    [j for j in self.positives[a] if j not in members] if a not in members else []
+                )
                 if len(free) < self.per_place - 1:
                     continue
                 group = [a, *rng.choice(free, self.per_place - 1, replace=False).tolist()]

@@ -1,42 +1,62 @@
 """Setting up a training run: the labelled training scans, the objective's batches, the run folder.
 
-Split out of :mod:`placecell.train` so that the loop module holds the loop.
+Split out of :mod:`placecell.training.loop` so that the loop module holds the loop.
 """
 
 from __future__ import annotations
 
+import os
+import random
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from placecell.config import Config, ConfigError, dump
+from placecell.config import Config, TrainConfig, dump
 from placecell.data import open_dataset
-from placecell.data.record import DataError, ProblemLog
-from placecell.evaluate import problem_summary
-from placecell.protocols import make_split
+from placecell.data.base import ProblemLog, problem_summary
+from placecell.errors import ConfigError, DataError
+from placecell.evaluation.retrieval import EmbedSettings, quick_recall
+from placecell.losses import build_loss
+from placecell.places.labels import ClassSpace
+from placecell.places.protocols import make_split
 from placecell.runs import RunDir, atomic_write_text, create_run, find_run
 from placecell.training import distributed
 from placecell.training.data import TrainScans
+from placecell.training.objectives import ClassificationObjective, ContrastiveObjective, Objective
+from placecell.training.sampled_head import build_partial_fc
 
 
 def prepare_data(cfg: Config) -> tuple[Any, Any, list, np.ndarray, dict[str, Any]]:
-    """Dataset, split and the labelled training scans; scans that failed the listing check are left out."""
+    """Dataset, split and the labelled training scans;
+    scans that failed the listing check are left out."""
     dataset = open_dataset(cfg.data.dataroot)
     try:
-        split = make_split(dataset.records, cfg.data.protocol, cfg.data.cell_size, cfg.data.split_unit,
-                           cfg.data.holdout_map)
+        split = make_split(
+            dataset.records,
+            cfg.data.protocol,
+            cfg.data.cell_size,
+            cfg.data.split_unit,
+            cfg.data.holdout_map,
+        )
     except ValueError as exc:
-        raise ConfigError(cfg.data.dataroot, f"cannot make the {cfg.data.protocol} split: {exc}",
-                          "check the data section of the config") from None
+        raise ConfigError(
+            cfg.data.dataroot,
+            f"cannot make the {cfg.data.protocol} split: {exc}",
+            "check the data section of the config",
+        ) from None
     bad = {p.token: p for p in dataset.problems.problems}
     train_records = split.train_records()
     records = [r for r in train_records if r.token not in bad]
     skipped = [bad[r.token] for r in train_records if r.token in bad]
     if not records:
-        raise DataError(dataset.root, f"the {cfg.data.protocol} split has no usable training scans "
-                        f"({len(train_records)} listed, {len(skipped)} with file problems)",
-                        "check the dataset (`placecell stats`) and data.protocol / data.holdout_map")
+        raise DataError(
+            dataset.root,
+            f"the {cfg.data.protocol} split has no usable training scans "
+            f"({len(train_records)} listed, {len(skipped)} with file problems)",
+            "check the dataset (`placecell stats`) and data.protocol / data.holdout_map",
+        )
     listing = problem_summary(ProblemLog(skipped))
     return dataset, split, records, split.classes.class_ids(records), listing
 
@@ -45,18 +65,25 @@ def make_batches(objective: Any, scans: TrainScans, cfg: Config, dist: distribut
     """The objective's batch sampler; refuses (naming train.batch_size) one that gives no batch."""
     problem = ""
     try:
-        batches = objective.batches(scans.positions, cfg.train.batch_size, dist.world_size, dist.rank, cfg.train.seed)
+        batches = objective.batches(
+            scans.positions, cfg.train.batch_size, dist.world_size, dist.rank, cfg.train.seed
+        )
     except ValueError as exc:
         batches, problem = None, f": {exc}"
     if batches is None or batches.steps == 0:
-        raise ConfigError("train.batch_size", f"{cfg.train.batch_size} is too large: the {len(scans)} training scans "
-                          f"give no full {objective.name} batch per process ({dist.world_size} processes){problem}",
-                          "lower train.batch_size (contrastive: or contrastive.scans_per_place) or use more data")
+        raise ConfigError(
+            "train.batch_size",
+            f"{cfg.train.batch_size} is too large: the {len(scans)} training scans "
+            f"give no full {objective.name} batch per process "
+            f"({dist.world_size} processes){problem}",
+            "lower train.batch_size (contrastive: or contrastive.scans_per_place) or use more data",
+        )
     return batches
 
 
 def open_run(cfg: Config, ckpt_path: Path | None, dist: distributed.Dist) -> RunDir:
-    """A resumed run continues in its own folder (config rewritten); a new one gets a fresh folder."""
+    """A resumed run continues in its own folder (config rewritten);
+    a new one gets a fresh folder."""
     if ckpt_path is not None:
         run = find_run(ckpt_path)
         if dist.is_main:
@@ -64,3 +91,46 @@ def open_run(cfg: Config, ckpt_path: Path | None, dist: distributed.Dist) -> Run
         return run
     root = create_run(cfg.run.runs_dir, cfg.run.name, dump(cfg)).root if dist.is_main else None
     return RunDir(Path(dist.broadcast(str(root) if root else None)))
+
+
+def build_objective(cfg: Config, classes: ClassSpace, dim: int | None = None) -> Objective:
+    """The objective ``cfg.train.objective`` names, with its loss built from the config.
+
+    ``train.head=sampled`` needs ``dim`` (the model's embedding size) for its
+    :class:`~placecell.models.partial_fc.PartialFCHead` (:mod:`placecell.training.sampled_head`).
+    """
+    if cfg.train.objective == "contrastive":
+        return ContrastiveObjective(cfg.contrastive)
+    if cfg.train.head == "sampled":
+        if dim is None:
+            raise ValueError("train.head=sampled: build_objective needs the embedding dim")
+        return build_partial_fc(cfg, classes, dim)
+    neighbours = classes.neighbour_table(cfg.loss.neighbour_radius)  # once per run
+    return ClassificationObjective(build_loss(cfg.loss, cfg.model.head, neighbours))
+
+
+def seed_everything(cfg: TrainConfig) -> None:
+    """Fixed seeds, thread count and (where torch can) deterministic kernels:
+    same seed, same run."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if cfg.deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.backends.cudnn.benchmark = False
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed % 2**32)
+    torch.manual_seed(cfg.seed)
+
+
+def validate(
+    model: torch.nn.Module, dataset: Any, split: Any, cfg: Config, device: torch.device
+) -> dict[str, Any]:
+    """Validation Recall@1 through the evaluate helper, with the training run's eval decimation.
+
+    Runs in a forked torch RNG, so validating (or not) never changes the training that follows.
+    """
+    embed = EmbedSettings.from_config(cfg, workers=cfg.train.workers, device=str(device))
+    devices = [device.index or 0] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
+        return quick_recall(model, dataset, split, cfg.eval, embed=embed)

@@ -31,14 +31,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from placecell.data.record import DataError
+from placecell.errors import DataError
 from placecell.runs import atomic_write_text
 
 SNAPSHOTS = "snapshots.jsonl"
 
 
 def stop_status(key: str, value: float | int) -> str:
-    """metrics.json's status of a run stopped by ``train.<key>`` (max_steps, max_minutes); studies match on it."""
+    """metrics.json's status of a run stopped by ``train.<key>`` (max_steps, max_minutes);
+    studies match on it."""
     return f"stopped at train.{key}={value}"
 
 
@@ -59,8 +60,12 @@ def read_snapshots(run: Path | str) -> list[dict[str, Any]]:
         try:
             out.append(json.loads(line))
         except json.JSONDecodeError as exc:
-            raise DataError(path, f"line {n} is not JSON ({exc})", "the file is written by `placecell train`; "
-                            "restore it or delete it and the step-*.pt files it lists") from None
+            raise DataError(
+                path,
+                f"line {n} is not JSON ({exc})",
+                "the file is written by `placecell train`; "
+                "restore it or delete it and the step-*.pt files it lists",
+            ) from None
     return out
 
 

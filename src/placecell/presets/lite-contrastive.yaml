@@ -1,0 +1,34 @@
+# The lite CPU preset trained with a triplet loss instead of the paper's masked cross-entropy:
+# positives within 10 m on the same map, negatives beyond 25 m or on another map (MinkLoc3D's
+# margin 0.2); a batch of 32 is 16 places × 2 scans. Everything else as the lite preset.
+# Run:  placecell train --config lite-contrastive data.dataroot=worlds/small
+data:
+  dataroot: worlds/small
+  protocol: paper
+  split_unit: keyframe
+  cell_size: 1.0
+model:
+  preset: lite
+  embedding_dim: 256
+  normalize: true
+augment:
+  decimation: 20
+contrastive:
+  positive_radius: 10.0
+  negative_radius: 25.0
+  margin: 0.2
+  scans_per_place: 2
+train:
+  objective: contrastive
+  epochs: 30
+  batch_size: 32
+  lr: 0.001
+  scheduler: cosine
+  warmup: 100
+  workers: 1
+  threads: 2
+  device: cpu
+  val_every: 5
+  log_every: 20
+run:
+  name: lite-contrastive
