@@ -258,8 +258,9 @@ def main() -> None:
     cases = [(p, q) for p in args.cases.split(",") for q in args.precisions.split(",")]
     for preset, precision in track(cases, "bench cases", unit="case"):
         cmd = [sys.executable, __file__, "--one", f"{preset}:{precision}", "--device", device,
-               "--threads", str(args.threads), "--batch", str(args.batch), "--steps", str(args.steps),
-               "--warmup", str(args.warmup), "--seed", str(args.seed)]  # fmt: skip
+               "--threads", str(args.threads), "--batch", str(args.batch),
+               "--steps", str(args.steps), "--warmup", str(args.warmup),
+               "--seed", str(args.seed)]  # fmt: skip
         env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode:

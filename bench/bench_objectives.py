@@ -1,8 +1,8 @@
 """Training-step cost of each encoder × objective × precision × optimiser;
 prints one JSON object and a table.
 
-    .venv/bin/python bench/bench_objectives.py [--threads 2] [--batch 16] [--steps 5] [--classes 17061]
-                                               [--encoders pointnet2 range_image] [--end-to-end]
+    .venv/bin/python bench/bench_objectives.py [--threads 2] [--batch 16] [--steps 5]
+        [--classes 17061] [--encoders pointnet2 range_image] [--end-to-end]
 
 Step mode (default): one fixed batch, timed (median wall time and process CPU time; on a shared
 machine CPU ms/sample with ``--threads 1`` is the number that contention does not inflate) over
@@ -156,7 +156,7 @@ def end_to_end(objective: str, dataroot: Path, runs: Path, threads: int, epochs:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--steps", type=int, default=5)

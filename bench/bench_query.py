@@ -1,7 +1,8 @@
 """Query latency: one scan loaded, eval-decimated, embedded and searched (batch 1);
 prints JSON and a table.
 
-    .venv/bin/python bench/bench_query.py [--queries 200] [--db 17061] [--threads 2] [--presets paper lite]
+    .venv/bin/python bench/bench_query.py [--queries 200] [--db 17061] [--threads 2]
+        [--presets paper lite]
 
 For each model preset (untrained weights: latency does not depend on them) and each index kind
 (exact inner product, HNSW) over a database of realistic size (default 17,061 unit vectors of the
@@ -114,7 +115,7 @@ def run(preset: str, kind: str, files: list[Path], db_size: int, warmup: int) ->
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--queries", type=int, default=200)
     ap.add_argument("--db", type=int, default=17_061)
     ap.add_argument("--threads", type=int, default=2)

@@ -1,6 +1,6 @@
 """Reader speed: keyframes listed per second and scans loaded (decoded to float32) per second.
 
-    .venv/bin/python bench/bench_reader.py                       # a nuScenes-scale world made on the fly
+    .venv/bin/python bench/bench_reader.py  # a nuScenes-scale world made on the fly
     .venv/bin/python bench/bench_reader.py --dataroot /data/sets/nuscenes --load 2000
 
 Without ``--dataroot`` the fixture writer of the tests builds one version folder with

@@ -67,7 +67,7 @@ def ms(values: list[float]) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=5000, help="database scans")
     ap.add_argument("--queries", type=int, default=200)
     ap.add_argument("--k", type=int, default=25, help="neighbours returned by the batched search")

@@ -55,8 +55,8 @@ def synthetic_world(root: Path, scans: int = 256, points: int = 34_000, seed: in
         ).astype(np.float32)
         np.save(root / f"s{i:04d}.npy", cloud)
         rows.append(
-            f"s{i:04d}.npy,{i * 500_000},{20 * math.cos(a) + 500 * m:.3f},{20 * math.sin(a):.3f},{a:.3f},"
-            f"loop-{m}"
+            f"s{i:04d}.npy,{i * 500_000},{20 * math.cos(a) + 500 * m:.3f},"
+            f"{20 * math.sin(a):.3f},{a:.3f},loop-{m}"
         )
     (root / "poses.csv").write_text("\n".join(rows) + "\n")
     return root
@@ -120,7 +120,7 @@ def child(preset: str, dataroot: str, threads: int, epochs: int, runs: str) -> d
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataroot", type=Path)
     ap.add_argument("--world", choices=["synthetic", "tiny"], default="synthetic")
     ap.add_argument("--threads", type=int, default=2)

@@ -1,15 +1,15 @@
-"""bench/scale/bench_head_recall.py on the tiny world:
-both heads trained a few steps, scored, compared."""
+"""The head-recall study (``placecell bench head-recall``) on the tiny world: both heads trained a
+few steps, scored, compared."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 from placecell.errors import ConfigError
+from placecell.studies import head_recall
 
 ROOT = Path(__file__).resolve().parents[1]
 FEW_STEPS = [
@@ -22,12 +22,7 @@ FEW_STEPS = [
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location(
-        "bench_head_recall", ROOT / "bench" / "scale" / "bench_head_recall.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return head_recall
 
 
 def test_bench_compares_sampled_with_full_head_and_resumes(

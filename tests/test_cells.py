@@ -16,8 +16,8 @@ from helpers import tiny_overrides
 from placecell.cli import app
 from placecell.config import load_config
 from placecell.errors import ConfigError
-from placecell.evaluation import metrics as M
 from placecell.evaluation.evaluate import recompute_from_csv
+from placecell.evaluation.retrievals_csv import read_csv
 from placecell.studies.cells import CellPoint, check_radii, parse_floats, plan, run_cells
 from placecell.studies.sweep import parse_ints
 
@@ -107,7 +107,7 @@ def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:
     for e in result["entries"]:
         csv = out / e["run"] / "eval-last" / "retrievals.csv"
         paper = recompute_from_csv(csv)["sets"]["val"]
-        ret, _ = M.read_csv(csv.read_text())
+        ret, _ = read_csv(csv.read_text())
         for rk, r in (("2", 2.0), ("18", 18.0)):
             for m, mm in paper["maps"].items():
                 assert (

@@ -21,6 +21,7 @@ from placecell.config.presets import preset_dir
 from placecell.errors import ConfigError
 from placecell.evaluation import metrics as M
 from placecell.evaluation.evaluate import recompute_from_csv
+from placecell.evaluation.retrievals_csv import read_csv
 from placecell.runs import RunDir
 from placecell.studies.compare import plan, point_configs, run_compare, snapshot_every
 from placecell.studies.compare_collect import PR_RADII, RADIUS_TABLE, stats
@@ -189,7 +190,7 @@ def test_unmatched_query_table_is_the_per_map_f1max_and_its_counts(
             if f1:
                 assert f"| {m['method']} | {rk} m | {np.mean(f1):.3f} |" in md
         # the plotted curve pools every val query of every map, unmatched ones included
-        ret, meta = M.read_csv((folder / "retrievals.csv").read_text())
+        ret, meta = read_csv((folder / "retrievals.csv").read_text())
         val = ret.subset(np.array([q == "val" for q in ret.query_set]))
         curve = m["pr_curve"]
         assert curve["n_queries"] == len(val) and curve["n_unmatched"] == int(

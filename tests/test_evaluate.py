@@ -16,8 +16,8 @@ from placecell.data import open_dataset
 from placecell.evaluation.embed import embed_records, surviving
 from placecell.evaluation.evaluate import evaluate, recompute_from_csv
 from placecell.evaluation.markdown import table_rows
-from placecell.evaluation.metrics import read_csv
 from placecell.evaluation.retrieval import EmbedSettings, quick_recall
+from placecell.evaluation.retrievals_csv import read_csv
 from placecell.models import build_model
 from placecell.places.protocols import make_split
 

@@ -17,7 +17,6 @@ from placecell.cli import app
 from placecell.config.presets import preset_dir
 from placecell.data import open_dataset
 from placecell.errors import ConfigError, DataError
-from placecell.evaluation import metrics as M
 from placecell.evaluation.ensemble import (
     EnsembleRetriever,
     Member,
@@ -26,6 +25,7 @@ from placecell.evaluation.ensemble import (
     l2_normalise,
 )
 from placecell.evaluation.evaluate import evaluate_with, recompute_from_csv
+from placecell.evaluation.retrievals_csv import read_csv
 from placecell.models.trained import load_checkpoint
 from placecell.places.labels import ClassSpace
 from placecell.places.protocols import make_split
@@ -150,7 +150,7 @@ def test_paper_and_holdout_splits_score_the_same_scans_of_a_map(study: tuple[Pat
             f"{ALL_MAPS} on {holdout_name(m)}",
             f"{holdout_name(m)} on {holdout_name(m)}",
         ):
-            ret, _ = M.read_csv((Path(ev[key]["file"]).parent / "retrievals.csv").read_text())
+            ret, _ = read_csv((Path(ev[key]["file"]).parent / "retrievals.csv").read_text())
             sel = [i for i, name in enumerate(ret.map_name) if name == m]
             sets.append(
                 sorted(

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from placecell.evaluation import metrics as M
+from placecell.evaluation.retrievals_csv import read_csv, write_csv
 
 
 def make_retrievals(
@@ -203,8 +204,8 @@ def test_csv_round_trip_reproduces_every_metric():
     ret.score[0, -2:] = np.nan  # padding survives
     ret.cell_xy[0, -2:] = np.nan
     ret.db_token[0][-2:] = ["", ""]
-    text = M.write_csv(ret, {"num_classes": 1234, "ks": [1, 5, 10]})
-    back, meta = M.read_csv(text)
+    text = write_csv(ret, {"num_classes": 1234, "ks": [1, 5, 10]})
+    back, meta = read_csv(text)
     assert meta["num_classes"] == 1234 and back.radii == ret.radii
     assert back.db_token == ret.db_token
     np.testing.assert_array_equal(back.cell_xy, ret.cell_xy)
@@ -213,7 +214,7 @@ def test_csv_round_trip_reproduces_every_metric():
     b = M.summarize(back, num_classes=1234)
     assert repr(a) == repr(b)  # bit-identical numbers, NaNs included
     with pytest.raises(ValueError, match="retrievals.csv"):
-        M.read_csv("a,b\n1,2\n")
+        read_csv("a,b\n1,2\n")
 
 
 def test_precision_recall_counts_at_f1max_are_the_definition():

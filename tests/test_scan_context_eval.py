@@ -14,8 +14,8 @@ from helpers import tiny_model
 from placecell.baselines.scan_context import ScanContext
 from placecell.data import open_dataset
 from placecell.evaluation.evaluate import evaluate, recompute_from_csv
-from placecell.evaluation.metrics import read_csv
 from placecell.evaluation.retrieval import EmbedSettings
+from placecell.evaluation.retrievals_csv import read_csv
 from placecell.evaluation.scan_context import ScanContextIndex, evaluate_scan_context
 from placecell.models import build_model
 from placecell.places.labels import ClassSpace

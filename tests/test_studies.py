@@ -17,7 +17,8 @@ from placecell.config import load_config
 from placecell.errors import ConfigError
 from placecell.studies import provenance
 from placecell.studies.runner import run_folders
-from placecell.studies.sweep import parse_ints, parse_switches, plan, run_sweep, table
+from placecell.studies.sweep import parse_ints, parse_switches, plan, run_sweep
+from placecell.studies.sweep_report import table
 
 # the sweep sets the embedding size and the decimation itself
 OVERRIDES = tiny_overrides(

@@ -2,7 +2,8 @@
 memory, step time, bytes per class.
 
     .venv/bin/python bench/scale/bench_train_head.py [--dataroot worlds/small/nuscenes]
-        [--extra-classes 1000000] [--sample-rate 0.1] [--steps 30] [--threads 2] [--out train_head.json]
+        [--extra-classes 1000000] [--sample-rate 0.1] [--steps 30] [--threads 2]
+        [--out train_head.json]
 
 Without ``--dataroot`` it simulates the ``tiny`` world into a temporary folder. Each run is
 ``placecell train`` in a fresh subprocess (so its peak RSS is its own) with the ``lite`` preset
@@ -99,7 +100,7 @@ def train_once(
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "--dataroot",
         type=Path,

@@ -109,12 +109,14 @@ def token_rng(token: str, seed: int = 0) -> np.random.Generator:
 
 
 def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
-    """The generator for drawing sample ``index`` in ``epoch``: same seed, same views, any workers."""
+    """The generator for drawing sample ``index`` in ``epoch``: same seed, same views, any
+    workers."""
     return np.random.default_rng([seed, epoch, index])
 
 
 def eval_view(points: np.ndarray, cfg: AugmentConfig, token: str, seed: int = 0) -> np.ndarray:
-    """The fixed evaluation view of a scan: seeded decimation and sizing, no yaw, jitter or dropout."""
+    """The fixed evaluation view of a scan: seeded decimation and sizing, no yaw, jitter or
+    dropout."""
     rng = token_rng(token, seed)
     pts = decimate(np.asarray(points, dtype=np.float32), cfg.decimation, rng)
     return fixed_size(pts, cfg.points_per_sample, rng)

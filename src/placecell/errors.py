@@ -1,4 +1,5 @@
-"""The errors placecell raises on purpose: each names the file or request, what is wrong and what to do.
+"""The errors placecell raises on purpose: each names the file or request, what is wrong and what to
+do.
 
 One family, so that the command line turns any of them into one clear line (exit code 2) and
 studies can tell a user's mistake from a bug in one run:
@@ -32,7 +33,8 @@ class DataError(PlacecellError):
 
 
 class ScanError(DataError):
-    """A problem with one scan file (missing, truncated, NaN, empty). Counted and reported, not fatal."""
+    """A problem with one scan file (missing, truncated, NaN, empty). Counted and reported, not
+    fatal."""
 
 
 class ConfigError(PlacecellError):

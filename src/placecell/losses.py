@@ -42,7 +42,8 @@ _ACOS_EPS = 1e-7  # keeps d acos / dx finite at |cos| = 1
 
 
 def mask_neighbours(logits: Tensor, targets: Tensor, neighbours: Tensor) -> Tensor:
-    """``logits`` with every neighbour of each sample's target set to -∞ (the target itself kept)."""
+    """``logits`` with every neighbour of each sample's target set to -∞ (the target itself
+    kept)."""
     if neighbours.shape[1] == 0:
         return logits
     rows = neighbours[targets]  # (B, M)
@@ -82,7 +83,8 @@ class MaskedCrossEntropy(nn.Module):
         if table.dim() != 2 or table.dtype not in (torch.int64, torch.int32):
             raise ValueError(
                 f"neighbours must be an integer table (num_classes, M) padded with -1, "
-                f"got {tuple(table.shape)} {table.dtype}; build it with ClassSpace.neighbour_table(r)"
+                f"got {tuple(table.shape)} {table.dtype}; "
+                "build it with ClassSpace.neighbour_table(r)"
             )
         table = table.long()
         if table.numel() and (table.min() < -1 or table.max() >= table.shape[0]):

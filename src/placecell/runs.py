@@ -43,7 +43,8 @@ os.umask(_UMASK)
 
 
 def json_safe(obj: Any) -> Any:
-    """NaN/inf → None and numpy scalars → Python, so metrics.json is strict JSON and compares equal."""
+    """NaN/inf → None and numpy scalars → Python, so metrics.json is strict JSON and compares
+    equal."""
     if isinstance(obj, dict):
         return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -56,7 +57,8 @@ def json_safe(obj: Any) -> Any:
 
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old file or the new one, never a torn one."""
+    """Write ``data`` to ``path`` so that readers see the old file or the new one, never a torn
+    one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -143,7 +145,8 @@ def create_run(
 ) -> RunDir:
     """Make a fresh run folder, write its resolved config, and point ``runs_dir/latest`` at it.
 
-    Two runs started in the same second get ``-2``, ``-3``, ... suffixes instead of sharing a folder.
+    Two runs started in the same second get ``-2``, ``-3``, ... suffixes instead of sharing a
+    folder.
     """
     runs_dir = Path(runs_dir)
     runs_dir.mkdir(parents=True, exist_ok=True)
@@ -174,7 +177,8 @@ def point_latest(run: RunDir) -> None:
 
 
 def find_run(path: Path | str) -> RunDir:
-    """The run folder that ``path`` names: a run folder, a ``latest`` link, or a file inside a run."""
+    """The run folder that ``path`` names: a run folder, a ``latest`` link, or a file inside a
+    run."""
     path = Path(path)
     if not path.exists():
         raise DataError(
@@ -209,7 +213,7 @@ class RunLog:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self._f = open(self.path, "a", encoding="utf-8")
+        self._f = self.path.open("a", encoding="utf-8")
 
     def write(self, message: str) -> None:
         stamp = datetime.now().strftime("%Y-%m-%d %H:%M:%S")

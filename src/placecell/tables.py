@@ -23,7 +23,8 @@ MISSING = "–"
 
 
 def fmt(v: Any, *, missing: str = MISSING, digits: int = 3, thousands: bool = True) -> str:
-    """One cell's text: floats to ``digits`` decimals, ints with separators, None/NaN as ``missing``."""
+    """One cell's text: floats to ``digits`` decimals, ints with separators, None/NaN as
+    ``missing``."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return missing
     if isinstance(v, bool):

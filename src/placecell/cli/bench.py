@@ -30,6 +30,25 @@ DATAROOT = typer.Option(
 )
 
 
+PUBLISH = typer.Option(
+    None,
+    "--publish",
+    help="Also copy the study's table and plots here, e.g. docs/results/compare-bench "
+    "(where its docs page includes them).",
+)
+
+
+def published(out: Path, names: list[str], dest: Path | None) -> None:
+    """Copy the study's ``names`` to ``dest`` (``--publish``), when given, and say so."""
+    if dest is None:
+        return
+    from placecell.console import info
+    from placecell.studies.publish import publish
+
+    written = publish(out, names, dest)
+    info(f"published {', '.join(p.name for p in written)} to [bold]{dest}[/bold]")
+
+
 def _stamp() -> str:
     return datetime.now().strftime("%Y%m%d-%H%M%S")
 
@@ -62,6 +81,7 @@ def sweep(
         help="Sweep folder (default runs/sweep-<timestamp>); "
         "an existing one is resumed: finished configurations are skipped.",
     ),
+    publish: Path | None = PUBLISH,
     query_set: str = typer.Option(
         "val", "--query-set", help="Queries the table scores: val (the paper's) or test."
     ),
@@ -76,7 +96,7 @@ def sweep(
     """
     from placecell.config import home, load_config
     from placecell.console import info, print_table
-    from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
+    from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS
     from placecell.studies import provenance
     from placecell.studies.sweep import (
         parse_ints,
@@ -110,10 +130,11 @@ def sweep(
         f"sweep {out}: {query_set} queries, Recall within {radius:g} m",
         columns,
         rows,
-        caption=f"Recall@1 % = {PERCENT_LABEL[PERCENT_KEY[result['percent_of'] or 'classes']]}; "
+        caption=f"Recall@1 % = {PERCENT_LABELS[PERCENT_KEYS[result['percent_of'] or 'classes']]}; "
         f"{provenance.describe(result['machine'])}",
     )
     info(f"wrote {out / 'sweep.md'} and {out / 'sweep.json'}")
+    published(out, ["sweep.md"], publish)
     failed = [e["name"] for e in result["entries"] if e["status"] != "done"]
     if failed:
         info(
@@ -136,8 +157,9 @@ def quality(
         "--out",
         help="Output folder (default runs/quality-<timestamp>); an existing one is resumed.",
     ),
+    publish: Path | None = PUBLISH,
 ) -> None:
-    """One training run and its per-map Recall table at every radius (2–25 m), for BENCHMARKS.md.
+    """One training run and its per-map Recall table at every radius (2–25 m), for the docs.
 
     Writes <out>/quality.md and quality.json with the machine, the software and the command line.
     """
@@ -158,3 +180,20 @@ def quality(
             caption=f"{result['num_classes']:,} classes; {provenance.describe(result['machine'])}",
         )
     info(f"wrote {out / 'quality.md'} and {out / 'quality.json'} (run {result['run']})")
+    published(out, ["quality.md"], publish)
+
+
+@bench_app.command(
+    "head-recall",
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    add_help_option=False,
+    short_help="Recall@1 of the sampled head against the full head, over seeds.",
+)
+def head_recall(ctx: typer.Context) -> None:
+    """Recall@1 of the sampled head against the full head over seeds; --help lists the options.
+
+    Example: placecell bench head-recall --dataroot worlds/small --seeds 2 train.epochs=1
+    """
+    from placecell.studies.head_recall import main
+
+    main(list(ctx.args))

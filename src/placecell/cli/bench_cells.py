@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from placecell.cli.bench import CONFIG, DATAROOT, OVERRIDES, _stamp, bench_app
+from placecell.cli.bench import CONFIG, DATAROOT, OVERRIDES, PUBLISH, _stamp, bench_app, published
 
 
 @bench_app.command(
@@ -37,6 +37,7 @@ def cells(
         help="Study folder (default runs/cells-<timestamp>); "
         "an existing one is resumed: finished configurations are skipped.",
     ),
+    publish: Path | None = PUBLISH,
     query_set: str = typer.Option(
         "val", "--query-set", help="Queries the table scores: val (the paper's) or test."
     ),
@@ -51,7 +52,8 @@ def cells(
     from placecell.config import home, load_config
     from placecell.console import info, print_table
     from placecell.studies import provenance
-    from placecell.studies.cells import CAPTION, parse_floats, plan, run_cells, table
+    from placecell.studies.cells import parse_floats, plan, run_cells
+    from placecell.studies.cells_report import CAPTION, table
     from placecell.studies.sweep import parse_ints
 
     base = load_config(
@@ -83,6 +85,7 @@ def cells(
         caption=f"{CAPTION.format(qset=query_set)} {provenance.describe(result['machine'])}",
     )
     info(f"wrote {out / 'cells.md'}, {out / 'cells.json'} and {out / 'cells.png'}")
+    published(out, ["cells.md", "cells.png"], publish)
     failed = [e["name"] for e in result["entries"] if e["status"] != "done"]
     if failed:
         info(

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import typer
 
-from placecell.cli.bench import CONFIG, OVERRIDES, _stamp, bench_app
+from placecell.cli.bench import CONFIG, OVERRIDES, PUBLISH, _stamp, bench_app, published
 
 
 @bench_app.command(
     "compare",
+    short_help="Classification vs contrastive per encoder, and Scan Context: one table, plots.",
     epilog="Examples:  placecell bench compare --world small --seeds 1 --encoders "
     "pointnet2 train.epochs=2  |  "
     "placecell bench compare --world bench --seeds 3 --budget-minutes 30 --out runs/compare-bench  "
@@ -68,6 +69,7 @@ def compare(
         help="Study folder (default runs/compare-<timestamp>); "
         "an existing one is resumed: finished work is skipped.",
     ),
+    publish: Path | None = PUBLISH,
 ) -> None:
     """Train every encoder × objective × seed,
     evaluate them and Scan Context on the same queries, one table.
@@ -127,6 +129,11 @@ def compare(
     info(
         f"wrote {out / 'compare.md'}, compare.json, recall_vs_time.png, "
         "recall_vs_radius.png and precision_recall.png"
+    )
+    published(
+        out,
+        ["compare.md", "recall_vs_time.png", "recall_vs_radius.png", "precision_recall.png"],
+        publish,
     )
     if result["errors"] or any(m["status"] != "done" for m in result["methods"]):
         info(

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import typer
 
-from placecell.cli.bench import CONFIG, DATAROOT, OVERRIDES, _stamp, bench_app
+from placecell.cli.bench import CONFIG, DATAROOT, OVERRIDES, PUBLISH, _stamp, bench_app, published
 
 
 @bench_app.command(
     "holdout",
+    short_help="Hold one map out: out-of-domain vs in-domain Recall per map, and ensembles.",
     epilog="Examples:  placecell bench holdout --dataroot worlds/small train.epochs=2  |  "
     "placecell bench holdout --dataroot worlds/bench --maps boston-seaport,singapore-onenorth "
     "--out runs/holdout-bench  "
@@ -26,6 +27,7 @@ def holdout(
         "--out",
         help="Study folder (default runs/holdout-<timestamp>); an existing one is resumed.",
     ),
+    publish: Path | None = PUBLISH,
     maps: str | None = typer.Option(
         None, "--maps", help="Maps to hold out, comma-separated (default: every map)."
     ),
@@ -69,3 +71,4 @@ def holdout(
         caption=cap["paper"],
     )
     info(f"wrote {out / 'holdout.md'}, holdout.json and holdout.png")
+    published(out, ["holdout.md", "holdout.png"], publish)

@@ -116,13 +116,14 @@ def _ensemble(
 
 
 @app.command(
+    short_help="Recall@K and F1max of a run, an ensemble or Scan Context, per map and mean.",
     epilog="Examples:  placecell evaluate --run runs/latest  |  "
     "placecell evaluate --checkpoint runs/latest/checkpoints/best.pt --out results/best  |  "
     "placecell evaluate --run runs/latest --dataroot worlds/small/nuscenes --json  |  "
     "placecell evaluate --method scan-context --dataroot worlds/small/nuscenes --protocol "
     "lcpr --out results/sc  |  "
     "placecell evaluate --checkpoint a/checkpoints/last.pt --checkpoint b/checkpoints/last.pt "
-    "--ensemble mean --holdout-map boston-seaport --out results/ens"
+    "--ensemble mean --holdout-map boston-seaport --out results/ens",
 )
 def evaluate(
     method: Method = typer.Option(

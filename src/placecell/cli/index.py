@@ -12,9 +12,11 @@ from placecell.cli.evaluate import IndexKind
 
 
 @app.command(
+    short_help="Build the per-map FAISS index of a checkpoint's database scans (for localize).",
     epilog="Examples:  placecell index --checkpoint runs/latest/checkpoints/best.pt "
     "--dataroot worlds/small/nuscenes --out indexes/small  |  "
-    "placecell index --checkpoint runs/latest --dataroot data/nuscenes --out indexes/ns --kind hnsw"
+    "placecell index --checkpoint runs/latest --dataroot data/nuscenes --out indexes/ns "
+    "--kind hnsw",
 )
 def index(
     checkpoint: Path = typer.Option(..., "--checkpoint", help="Checkpoint file or run folder."),

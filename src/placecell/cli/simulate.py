@@ -16,7 +16,10 @@ EPILOG = (
 )
 
 
-@app.command(epilog=EPILOG)
+@app.command(
+    epilog=EPILOG,
+    short_help="Write a simulated nuScenes dataroot: four maps, months of drives, an HDL-32E.",
+)
 def simulate(
     profile: str = typer.Option("small", "--profile", "-p", help="tiny | small | bench | full"),
     seed: int = typer.Option(0, "--seed", "-s", help="same seed, same bytes"),

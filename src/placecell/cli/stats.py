@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Any
 
 import typer
 
 from placecell.cli.app import app
 from placecell.cli.options import SplitUnit
+from placecell.places.protocols import Split
 
 
 class ProtocolName(str, Enum):
@@ -27,7 +27,10 @@ def stats(
     dataroot: Path = typer.Option(
         ..., "--dataroot", help="Dataset root (nuScenes dataroot, KITTI odometry or a scan folder)."
     ),
-    protocol: ProtocolName = typer.Option(ProtocolName.paper, help="Split protocol (SPEC §4)."),
+    protocol: ProtocolName = typer.Option(
+        ProtocolName.paper,
+        help="Split protocol: which scans train, form the database or are queries.",
+    ),
     split_unit: SplitUnit = typer.Option(
         SplitUnit.keyframe, help="keyframe: the paper's counts; scene: whole scenes (leakage-free)."
     ),
@@ -65,7 +68,7 @@ def stats(
     show_stats(result, dataset.name, split, checked_scans=check_scans)
 
 
-def show_stats(result: dict, name: str, split: Any, checked_scans: bool = False) -> None:
+def show_stats(result: dict, name: str, split: Split, checked_scans: bool = False) -> None:
     """Print Table 1, the ratios and the scan problems of a
     :func:`placecell.places.table1.compute_stats` result."""
     from placecell.console import info, print_table

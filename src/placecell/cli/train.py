@@ -11,14 +11,15 @@ from placecell.cli.app import app
 
 
 @app.command(
-    epilog="Examples:  placecell train --config configs/lite.yaml  |  "
-    "placecell train --config configs/paper.yaml data.dataroot=worlds/bench train.epochs=40  |  "
+    short_help="Train a model; writes runs/<name>-<timestamp>/ and points runs/latest at it.",
+    epilog="Examples:  placecell train --config lite  |  "
+    "placecell train --config paper data.dataroot=worlds/bench train.epochs=40  |  "
     "placecell train --resume runs/latest  "
     "(continue a stopped run; add train.epochs=N to extend it)  |  "
     "torchrun --standalone --nproc_per_node 2 $(which placecell) "
-    "train --config configs/lite.yaml --head sampled  "
+    "train --config lite --head sampled  "
     "(DDP; the sampled head's class rows are sharded over the processes)  |  "
-    "placecell train --config configs/lite.yaml --head sampled --sample-rate 0.1 "
+    "placecell train --config lite --head sampled --sample-rate 0.1 "
     "--extra-classes 1000000  "
     "(a 10^6-class scale test on a small world)",
 )

@@ -64,7 +64,7 @@ def resolve_config(spec: Path | str) -> Path:
 def home() -> Path:
     """Where worlds and runs go: ``$PLACECELL_HOME`` when it is set, else the current folder."""
     value = os.environ.get(HOME_ENV, "").strip()
-    return Path(value).expanduser() if value else Path(".")
+    return Path(value).expanduser().resolve() if value else Path(".")
 
 
 def under_home(path: Path) -> Path:

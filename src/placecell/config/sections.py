@@ -87,7 +87,7 @@ class ContrastiveConfig(BaseModel):
 
 
 class DataConfig(_Section):
-    """Which dataset and which protocol (SPEC §4)."""
+    """Which dataset and which protocol."""
 
     dataroot: Path = Path("worlds/small/nuscenes")
     protocol: Literal["paper", "lcpr", "holdout"] = "paper"
@@ -189,7 +189,7 @@ class TrainConfig(_Section):
 
 
 class EvalConfig(_Section):
-    """Retrieval evaluation (SPEC §5) and the validation run during training."""
+    """Retrieval evaluation and the validation run during training."""
 
     radii: list[float] = Field(default_factory=lambda: [2.0, 5.0, 9.0, 18.0, 25.0])
     ks: list[int] = Field(default_factory=lambda: [1, 5, 10])

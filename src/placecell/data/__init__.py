@@ -5,9 +5,9 @@ behind one contract.
 (kiss-icp style: one module per dataset); everything downstream sees :class:`Dataset`.
 
 >>> from placecell.data import open_dataset  # doctest: +SKIP
->>> ds = open_dataset(Path("/data/sets/nuscenes"))            # kind="auto"
->>> len(ds.records), ds.problems.counts()                     # listing-time problems
->>> ds.load(ds.records[0]).shape                              # (N, 5) x, y, z, intensity, ring
+>>> ds = open_dataset(Path("/data/sets/nuscenes"))  # kind="auto"  # doctest: +SKIP
+>>> len(ds.records), ds.problems.counts()  # listing-time problems  # doctest: +SKIP
+>>> ds.load(ds.records[0]).shape  # (N, 5) x, y, z, intensity, ring  # doctest: +SKIP
 """
 
 from __future__ import annotations

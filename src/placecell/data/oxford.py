@@ -2,8 +2,8 @@
 
 The format MinkLoc3D, CASSPR, BEVPlace and most LiDAR place-recognition papers report on::
 
-    benchmark_datasets/oxford/<run>/pointcloud_20m/<timestamp>.bin       # evaluation submaps
-    benchmark_datasets/oxford/<run>/pointcloud_locations_20m.csv         # timestamp,northing,easting
+    benchmark_datasets/oxford/<run>/pointcloud_20m/<timestamp>.bin  # evaluation submaps
+    benchmark_datasets/oxford/<run>/pointcloud_locations_20m.csv    # timestamp,northing,easting
     (training: pointcloud_20m_10overlap/ and pointcloud_locations_20m_10overlap.csv)
 
 A submap is headerless float64 x, y, z (4,096 points, ground removed, centred and scaled to

@@ -1,4 +1,5 @@
-"""Embed scans with a trained model: load, the model's fixed evaluation view, batch, ``model.embed``.
+"""Embed scans with a trained model: load, the model's fixed evaluation view, batch,
+``model.embed``.
 
 The evaluation view of a scan (:mod:`placecell.models.views`: seeded decimation for PointNet++
 points, the seeded decimation projected for range images) is seeded by ``(seed, token)``, not by
@@ -20,24 +21,25 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from functools import partial
-from typing import Any
 
 import numpy as np
 import torch
 
 from placecell.config import AugmentConfig
 from placecell.console import make_progress
-from placecell.data.base import ProblemLog, ScanRecord
+from placecell.data.base import Dataset, ProblemLog, ScanRecord
 from placecell.errors import ScanError
+from placecell.models.place_model import PlaceModel
 from placecell.models.views import model_view
 
 Prepare = Callable[[np.ndarray, str], np.ndarray]  # (loaded points, token) -> one input; picklable
 
 
 class _ScanSet(torch.utils.data.Dataset):
-    """Loads and prepares one scan per item; a ScanError becomes ``(i, None, problem)`` (picklable)."""
+    """Loads and prepares one scan per item; a ScanError becomes ``(i, None, problem)``
+    (picklable)."""
 
-    def __init__(self, dataset: Any, records: Sequence[ScanRecord], prepare: Prepare) -> None:
+    def __init__(self, dataset: Dataset, records: Sequence[ScanRecord], prepare: Prepare) -> None:
         self.dataset, self.records, self.prepare = dataset, list(records), prepare
 
     def __len__(self) -> int:
@@ -52,7 +54,7 @@ class _ScanSet(torch.utils.data.Dataset):
 
 
 def map_scans(
-    dataset: Any,
+    dataset: Dataset,
     records: Sequence[ScanRecord],
     prepare: Prepare,
     transform: Callable[[np.ndarray], np.ndarray],
@@ -61,7 +63,8 @@ def map_scans(
     workers: int = 0,
     description: str = "scans",
 ) -> tuple[np.ndarray | None, ProblemLog]:
-    """``transform`` of the stacked ``prepare``d loadable scans, row i of the result ↔ ``surviving(records)[i]``.
+    """``transform`` of the stacked ``prepare``d loadable scans, row i of the result ↔
+    ``surviving(records)[i]``.
 
     ``prepare`` runs in ``workers`` DataLoader worker processes (0: here); ``transform`` on each
     batch in this process. Returns None (no rows) when no scan could be loaded, and the problems.
@@ -98,8 +101,8 @@ def map_scans(
 
 
 def embed_records(
-    model: Any,
-    dataset: Any,
+    model: PlaceModel,
+    dataset: Dataset,
     records: Sequence[ScanRecord],
     *,
     decimation: int,
@@ -110,7 +113,8 @@ def embed_records(
     workers: int = 0,
     description: str = "embedding",
 ) -> tuple[np.ndarray, ProblemLog]:
-    """Embeddings (M, D) float32 of the loadable scans among ``records`` (in order), and the problems.
+    """Embeddings (M, D) float32 of the loadable scans among ``records`` (in order), and the
+    problems.
 
     ``workers > 0`` loads and prepares scans in DataLoader worker processes. The model runs in
     eval mode under ``torch.inference_mode`` and is put back in the mode it was in.
@@ -144,13 +148,14 @@ def embed_records(
 
 
 def surviving(records: Sequence[ScanRecord], problems: ProblemLog) -> list[ScanRecord]:
-    """The records that :func:`embed_records` embedded (those not named in ``problems``), in order."""
+    """The records that :func:`embed_records` embedded (those not named in ``problems``), in
+    order."""
     bad = {p.token for p in problems.problems}
     return [r for r in records if r.token not in bad]
 
 
 def embed_scan(
-    model: Any,
+    model: PlaceModel,
     points: np.ndarray,
     token: str,
     *,
@@ -159,7 +164,8 @@ def embed_scan(
     num_points: int | None = None,
     device: str | torch.device | None = None,
 ) -> np.ndarray:
-    """The embedding (1, D) float32 of one loaded scan, with the same eval view as :func:`embed_records`."""
+    """The embedding (1, D) float32 of one loaded scan, with the same eval view as
+    :func:`embed_records`."""
     if device is None:
         device = next(model.parameters()).device
     view = model_view(model, AugmentConfig(decimation=decimation, num_points=num_points))

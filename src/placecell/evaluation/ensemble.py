@@ -8,21 +8,24 @@ L2-normalised member embeddings ``e_i`` (so that no member dominates by its scal
 * ``concat`` — ``[e_1, …, e_n] / √n``: unit norm, so its inner product is the mean of the members'
   cosine similarities (the dimension is the sum of theirs).
 
-Either way the descriptor has unit norm and the index searches by inner product (cosine).
-An :class:`EnsembleRetriever` is a :class:`placecell.evaluation.evaluate.Retriever`, so an ensemble goes
-through :func:`placecell.evaluation.evaluate.evaluate_with` and writes the same files as a single model.
-A :class:`Member` caches its embeddings by scan token (the evaluation view is seeded by the
-token, so a scan's embedding does not depend on the batch it came in): evaluating ``mean`` and
-``concat`` on several splits embeds each scan once per member.
+Either way the descriptor has unit norm and the index searches by inner product (cosine). An
+:class:`EnsembleRetriever` is a :class:`placecell.evaluation.evaluate.Retriever`, so an ensemble
+goes through :func:`placecell.evaluation.evaluate.evaluate_with` and writes the same files as a
+single model. A :class:`Member` caches its embeddings by scan token (the evaluation view is seeded
+by the token, so a scan's embedding does not depend on the batch it came in): evaluating ``mean``
+and ``concat`` on several splits embeds each scan once per member.
 
 Example::
 
     members = [Member.load(p) for p in ["a/checkpoints/last.pt", "b/checkpoints/last.pt"]]
-    result = evaluate_with(EnsembleRetriever(members, "mean"), dataset, split, members[0].config.eval, "runs/ens")
+    result = evaluate_with(
+        EnsembleRetriever(members, "mean"), dataset, split, members[0].config.eval, "runs/ens"
+    )
 
     >>> import numpy as np
     >>> a, b = np.array([[3.0, 4.0]]), np.array([[0.0, 2.0]])
-    >>> [round(v, 3) for v in aggregate([a, b], "concat")[0].tolist()], round(float(np.linalg.norm(aggregate([a, b], "mean"))), 6)
+    >>> ([round(v, 3) for v in aggregate([a, b], "concat")[0].tolist()],
+    ...  round(float(np.linalg.norm(aggregate([a, b], "mean"))), 6))
     ([0.424, 0.566, 0.0, 0.707], 1.0)
 """
 
@@ -38,8 +41,11 @@ from typing import Any
 
 import numpy as np
 
-from placecell.data.base import ProblemLog, ScanProblem, ScanRecord
+from placecell.config import Config
+from placecell.data.base import Dataset, ProblemLog, ScanProblem, ScanRecord
 from placecell.errors import DataError
+from placecell.evaluation.retrieval import SearchIndex
+from placecell.places.protocols import Split
 
 AGGREGATIONS = ("mean", "concat")
 
@@ -80,7 +86,7 @@ class Member:
     """
 
     trained: Any  # placecell.training.checkpoint.Trained
-    retriever: Any  # placecell.evaluation.evaluate.ModelRetriever
+    retriever: Any  # placecell.evaluation.retrieval.ModelRetriever
     _rows: dict[str, np.ndarray | ScanProblem] = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -110,9 +116,10 @@ class Member:
         return model_checksum(self.trained.model)
 
     def encode(
-        self, dataset: Any, records: Sequence[ScanRecord], description: str
+        self, dataset: Dataset, records: Sequence[ScanRecord], description: str
     ) -> tuple[np.ndarray, ProblemLog]:
-        """The model's embeddings of the loadable ``records``; scans seen before come from the cache."""
+        """The model's embeddings of the loadable ``records``; scans seen before come from the
+        cache."""
         todo = list({r.token: r for r in records if r.token not in self._rows}.values())
         if todo:
             emb, problems = self.retriever.encode(dataset, todo, description)
@@ -127,7 +134,9 @@ class Member:
         dim = int(getattr(self.trained.model, "embedding_dim", 0))
         return (np.stack(rows).astype(np.float32) if rows else np.zeros((0, dim), np.float32)), log
 
-    def index(self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any) -> Any:
+    def index(
+        self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Split
+    ) -> SearchIndex:
         return self.retriever.index(encodings, records, split)
 
     def describe(self) -> dict[str, Any]:
@@ -136,7 +145,8 @@ class Member:
 
 @dataclass
 class EnsembleRetriever:
-    """Several members' embeddings aggregated by ``aggregation``, indexed per map by inner product."""
+    """Several members' embeddings aggregated by ``aggregation``, indexed per map by inner
+    product."""
 
     members: list[Member]
     aggregation: str = "mean"
@@ -151,7 +161,7 @@ class EnsembleRetriever:
             raise ValueError("an ensemble needs at least one checkpoint")
 
     def encode(
-        self, dataset: Any, records: Sequence[ScanRecord], description: str
+        self, dataset: Dataset, records: Sequence[ScanRecord], description: str
     ) -> tuple[np.ndarray, ProblemLog]:
         """Each member's embeddings of the scans that every member could load, aggregated."""
         n = len(self.members)
@@ -173,7 +183,9 @@ class EnsembleRetriever:
             parts.append(emb[np.array([t not in problems for t in tokens], dtype=bool)])
         return aggregate(parts, self.aggregation), ProblemLog(list(problems.values()))
 
-    def index(self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any) -> Any:
+    def index(
+        self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Split
+    ) -> SearchIndex:
         from placecell.evaluation.index import PlaceIndex
 
         return PlaceIndex.build(
@@ -188,7 +200,8 @@ class EnsembleRetriever:
 
     @property
     def checksum(self) -> str:
-        """sha256 of the aggregation and the members' model checksums, in order: an index is tied to it."""
+        """sha256 of the aggregation and the members' model checksums, in order: an index is tied to
+        it."""
         h = hashlib.sha256(f"placecell-ensemble-v1\0{self.aggregation}\0".encode())
         for m in self.members:
             h.update(f"{m.checksum}\0".encode())
@@ -211,10 +224,11 @@ class EnsembleRetriever:
 
 
 def ensemble_split(
-    dataset: Any, cfg: Any, protocol: str = "paper", holdout_map: str | None = None
+    dataset: Dataset, cfg: Config, protocol: str = "paper", holdout_map: str | None = None
 ) -> Any:
-    """The split an ensemble is scored on: ``protocol`` (``holdout`` when ``holdout_map`` is given) with
-    the cell size and split unit of ``cfg`` (a member's Config); a bad map name names the dataset."""
+    """The split an ensemble is scored on: ``protocol`` (``holdout`` when ``holdout_map`` is given)
+    with the cell size and split unit of ``cfg`` (a member's Config); a bad map name names the
+    dataset."""
     from placecell.places.protocols import make_split
 
     if holdout_map is not None:
@@ -243,7 +257,8 @@ def evaluate_ensemble(
     workers: int = 0,
     index_kind: str = "exact",
 ) -> dict[str, Any]:
-    """Evaluate the ensemble of ``checkpoints`` on ``dataroot`` (default: the first one's data.dataroot).
+    """Evaluate the ensemble of ``checkpoints`` on ``dataroot`` (default: the first one's
+    data.dataroot).
 
     The split is ``protocol`` (or map ``holdout_map``'s holdout split) with the first checkpoint's
     cell size and split unit, scored with its eval settings; ``out_dir`` defaults to

@@ -1,13 +1,14 @@
 """Evaluate a model: embed databases and queries, retrieve per map with FAISS, score, write files.
 
-The paper's in-domain evaluation (section 3.5.2) with everything SPEC §5 adds: the database
-scans of each map form that map's index; every val (and, separately, test) query of map m is
-searched against map m only; the top K = max(10, 1 % of classes, 1 % of each database, 1 % of
-queries) come back; :mod:`placecell.evaluation.metrics` turns them into Recall@K at 2/5/9/18/25 m, chance
-level, MAR and F1max. An output folder gets::
+The paper's in-domain evaluation (section 3.5.2), extended: the database scans of each map form that
+map's index; every val (and, separately, test) query of map m is searched against map m only; the
+top K = max(10, 1 % of classes, 1 % of each database, 1 % of queries) come back;
+:mod:`placecell.evaluation.metrics` turns them into Recall@K at 2/5/9/18/25 m, chance level, MAR and
+F1max. An output folder gets::
 
     metrics.json      everything (``"metrics"`` is exactly what recompute_from_csv returns)
-    metrics.md        the paper's table layout (Recall@1 / Recall@1 % per map + mean), then all numbers
+    metrics.md        the paper's table layout (Recall@1 / Recall@1 % per map + mean), then all
+                      numbers
     retrievals.csv    one row per query with its top K (format in the file's ``#`` header)
     plots/            recall_vs_k_<set>.png, recall_vs_radius_<set>.png, pr_<set>.png
 
@@ -17,7 +18,9 @@ the same path as a :class:`Retriever` (encode scans, index them per map) handed 
 
 Example::
 
-    result = evaluate(model, dataset, split, cfg.eval, "runs/x/eval", embed=EmbedSettings(decimation=20))
+    result = evaluate(
+        model, dataset, split, cfg.eval, "runs/x/eval", embed=EmbedSettings(decimation=20)
+    )
     again = recompute_from_csv("runs/x/eval/retrievals.csv")   # == result["metrics"]
 """
 
@@ -32,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from placecell import __version__
-from placecell.data.base import ProblemLog, problem_summary
+from placecell.data.base import Dataset, ProblemLog, problem_summary
 from placecell.errors import DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation import plots
@@ -41,6 +44,7 @@ from placecell.evaluation.markdown import headline_radius, render_markdown
 from placecell.evaluation.retrieval import (
     QUERY_SETS,
     EmbedSettings,
+    EvalSource,
     ModelRetriever,
     Retriever,
     build_index,
@@ -49,16 +53,19 @@ from placecell.evaluation.retrieval import (
     eval_setting,
     retrieve,
 )
+from placecell.evaluation.retrievals_csv import read_csv, write_csv
+from placecell.models.place_model import PlaceModel
+from placecell.places.protocols import Split
 from placecell.runs import atomic_write_json, atomic_write_text, json_safe
 
 INDEX_FOLDER = "index"  # the database index an evaluation of a checkpoint keeps beside metrics.json
 
 
 def evaluate(
-    model: Any,
-    dataset: Any,
-    split: Any,
-    cfg_eval: Any,
+    model: PlaceModel,
+    dataset: Dataset,
+    split: Split,
+    cfg_eval: EvalSource,
     out_dir: Path | str,
     *,
     embed: EmbedSettings | None = None,
@@ -66,7 +73,8 @@ def evaluate(
     extra: dict[str, Any] | None = None,
     keep_index: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Full evaluation of ``model`` on ``split``; writes the output folder and returns metrics.json's content.
+    """Full evaluation of ``model`` on ``split``; writes the output folder and returns
+    metrics.json's content.
 
     ``cfg_eval`` is a :class:`placecell.config.EvalConfig` (radii, ks, distance, percent_of,
     decimation_seed, batch_size), a whole Config (then its augment settings embed too), or None
@@ -88,9 +96,9 @@ def evaluate(
 
 def evaluate_with(
     method: Retriever,
-    dataset: Any,
-    split: Any,
-    cfg_eval: Any,
+    dataset: Dataset,
+    split: Split,
+    cfg_eval: EvalSource,
     out_dir: Path | str,
     *,
     extra: dict[str, Any] | None = None,
@@ -186,7 +194,7 @@ def write_outputs(result: dict, ret: M.Retrievals, meta: dict, out_dir: Path) ->
         "metrics_md": str(out_dir / "metrics.md"),
         "plots": [],
     }
-    atomic_write_text(out_dir / "retrievals.csv", M.write_csv(ret, meta))
+    atomic_write_text(out_dir / "retrievals.csv", write_csv(ret, meta))
     radius = float(headline_radius(list(ret.radii)))
     for qset in sorted(set(ret.query_set)):
         sub = ret.subset(np.array([s == qset for s in ret.query_set]))
@@ -229,7 +237,7 @@ def recompute_from_csv(path: Path | str) -> dict[str, Any]:
             path, "no such retrievals file", "pass the retrievals.csv of an evaluation folder"
         )
     try:
-        ret, meta = M.read_csv(path.read_text(encoding="utf-8"), str(path))
+        ret, meta = read_csv(path.read_text(encoding="utf-8"), str(path))
     except ValueError as exc:
         raise DataError(
             path, str(exc).removeprefix(f"{path}: "), "pass a file written by placecell evaluate"
@@ -315,7 +323,8 @@ def index_checkpoint(
     device: str = "cpu",
     workers: int = 0,
 ) -> tuple[PlaceIndex, ProblemLog]:
-    """Embed the split's database scans with a checkpoint's model and save the index folder at ``out``."""
+    """Embed the split's database scans with a checkpoint's model and save the index folder at
+    ``out``."""
     trained, dataset, split = load_for_eval(checkpoint, dataroot, device)
     embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
     index, problems = build_index(ModelRetriever(trained.model, embed, kind), dataset, split)
@@ -325,5 +334,6 @@ def index_checkpoint(
 
 
 def _index_provenance(embed: EmbedSettings, checkpoint: Path) -> dict[str, Any]:
-    """What an index folder records of how its vectors were made (localize embeds queries the same way)."""
+    """What an index folder records of how its vectors were made (localize embeds queries the same
+    way)."""
     return {"embedding": asdict(embed), "checkpoint": str(checkpoint)}

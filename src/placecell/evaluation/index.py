@@ -1,4 +1,4 @@
-"""Per-map FAISS indexes of database embeddings, persisted as a validated folder (SPEC §7).
+"""Per-map FAISS indexes of database embeddings, persisted as a validated folder.
 
 A query of map m searches only the database scans of map m, so each map gets its own FAISS index.
 The folder holds ``vectors.npy`` (all database embeddings, row i ↔ row i of ``meta.csv``),
@@ -16,7 +16,9 @@ Example::
     >>> from pathlib import Path
     >>> from placecell.data.base import ScanRecord
     >>> from placecell.places.labels import ClassSpace
-    >>> recs = [ScanRecord(f"t{i}", "town", "s", i, float(i), 0.0, 0.0, Path("x")) for i in range(3)]
+    >>> recs = [
+    ...     ScanRecord(f"t{i}", "town", "s", i, float(i), 0.0, 0.0, Path("x")) for i in range(3)
+    ... ]
     >>> vecs = np.eye(3, dtype=np.float32)
     >>> idx = PlaceIndex.build(vecs, recs, ClassSpace.from_records(recs), model_checksum="abc")
     >>> scores, rows = idx.search("town", vecs[[2]], k=1)
@@ -26,7 +28,6 @@ Example::
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import os
@@ -34,7 +35,6 @@ import shutil
 import tempfile
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -45,12 +45,12 @@ import numpy as np
 from placecell import __version__
 from placecell.data.base import ScanRecord
 from placecell.errors import DataError
+from placecell.evaluation.index_meta import IndexMeta
 from placecell.places.labels import ClassSpace
 
 SCHEMA_VERSION = 1
 KINDS = ("exact", "hnsw", "ivfpq")
 METRICS = ("ip", "l2")
-META_COLUMNS = ("token", "map", "x", "y", "yaw", "kx", "ky", "m", "class_id")
 IVFPQ_MIN_VECTORS = (
     39 * 256
 )  # FAISS wants 39 training vectors per PQ centroid; smaller maps stay exact
@@ -60,7 +60,8 @@ REBUILD_HINT = (
 
 
 def model_checksum(model: Any) -> str:
-    """sha256 of a model's state_dict (names, dtypes, shapes and bytes): an index is tied to one model."""
+    """sha256 of a model's state_dict (names, dtypes, shapes and bytes): an index is tied to one
+    model."""
     import torch
 
     h = hashlib.sha256(b"placecell-model-v1\0")
@@ -69,103 +70,6 @@ def model_checksum(model: Any) -> str:
         h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
         h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
     return h.hexdigest()
-
-
-@dataclass
-class IndexMeta:
-    """Per database row: identity, pose and cell. ``class_id`` is -1 for a cell outside the class space."""
-
-    token: list[str]
-    map: list[str]
-    x: np.ndarray
-    y: np.ndarray
-    yaw: np.ndarray
-    cells: np.ndarray  # (N, 3) int64: kx, ky, m
-    class_id: np.ndarray  # (N,) int64
-    cell_size: float
-
-    def __len__(self) -> int:
-        return len(self.token)
-
-    @classmethod
-    def from_records(cls, records: Sequence[ScanRecord], classes: ClassSpace) -> IndexMeta:
-        cells = classes.cells_of(records)
-        return cls(
-            [r.token for r in records],
-            [r.map_name for r in records],
-            np.array([r.x for r in records], dtype=np.float64),
-            np.array([r.y for r in records], dtype=np.float64),
-            np.array([r.yaw for r in records], dtype=np.float64),
-            cells,
-            classes.ids_of_cells(cells),
-            classes.cell_size,
-        )
-
-    def pose_xy(self, rows: np.ndarray) -> np.ndarray:
-        """Exact positions (…, 2) of database rows; NaN for row -1 (padding)."""
-        return self._take(np.stack([self.x, self.y], axis=1), rows)
-
-    def cell_xy(self, rows: np.ndarray) -> np.ndarray:
-        """Cell centres (…, 2) of database rows, ``((kx + ½) h, (ky + ½) h)`` = φ⁻¹; NaN for row -1."""
-        return self._take((self.cells[:, :2].astype(np.float64) + 0.5) * self.cell_size, rows)
-
-    def tokens(self, rows: np.ndarray) -> list[list[str]]:
-        return [[self.token[i] if i >= 0 else "" for i in row] for row in np.atleast_2d(rows)]
-
-    def _take(self, table: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        rows = np.asarray(rows)
-        out = np.full(rows.shape + (2,), np.nan)
-        ok = rows >= 0
-        out[ok] = table[rows[ok]]
-        return out
-
-    def write_csv(self, path: Path) -> None:
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(META_COLUMNS)
-            for i in range(len(self)):
-                kx, ky, m = (int(v) for v in self.cells[i])
-                w.writerow(
-                    [
-                        self.token[i],
-                        self.map[i],
-                        repr(float(self.x[i])),
-                        repr(float(self.y[i])),
-                        repr(float(self.yaw[i])),
-                        kx,
-                        ky,
-                        m,
-                        int(self.class_id[i]),
-                    ]
-                )
-
-    @classmethod
-    def read_csv(cls, path: Path, cell_size: float) -> IndexMeta:
-        with open(path, newline="") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None or tuple(header) != META_COLUMNS:
-                raise DataError(
-                    path,
-                    f"has columns {header}, expected {list(META_COLUMNS)}",
-                    "The index is damaged; rebuild it",
-                )
-            rows = list(reader)
-        col = {name: [r[i] for r in rows] for i, name in enumerate(META_COLUMNS)}
-        num = lambda name, dt: np.array(col[name], dtype=dt)  # noqa: E731
-        cells = np.stack(
-            [num("kx", np.int64), num("ky", np.int64), num("m", np.int64)], axis=1
-        ).reshape(-1, 3)
-        return cls(
-            col["token"],
-            col["map"],
-            num("x", np.float64),
-            num("y", np.float64),
-            num("yaw", np.float64),
-            cells,
-            num("class_id", np.int64),
-            cell_size,
-        )
 
 
 class PlaceIndex:
@@ -272,7 +176,8 @@ class PlaceIndex:
         queries = np.ascontiguousarray(np.atleast_2d(queries), dtype=np.float32)
         if queries.shape[1] != self.schema["dimension"]:
             raise ValueError(
-                f"queries have dimension {queries.shape[1]}, the index has {self.schema['dimension']}"
+                f"queries have dimension {queries.shape[1]}, "
+                f"the index has {self.schema['dimension']}"
             )
         raw, local = index.search(queries, int(k))
         rows = np.where(local >= 0, self._rows[map_name][np.maximum(local, 0)], -1).astype(np.int64)
@@ -284,7 +189,8 @@ class PlaceIndex:
         return scores, rows
 
     def search_all(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Top-``k`` over every map (for a scan whose map is unknown): per-map results merged by score."""
+        """Top-``k`` over every map (for a scan whose map is unknown): per-map results merged by
+        score."""
         parts = [self.search(name, queries, k) for name in self.maps]
         scores = np.concatenate([p[0] for p in parts], axis=1)
         rows = np.concatenate([p[1] for p in parts], axis=1)

@@ -1,8 +1,9 @@
 """Human-readable views of an evaluation result: ``metrics.md`` and the console summary table.
 
-Both read the dict that :func:`placecell.evaluation.evaluate.evaluate` returns (metrics.json's content).
-``metrics.md`` has, per query set, the paper's table (rows Recall@1 and Recall@1 %, columns the
-maps and their mean, at 18 m), then every number at every radius, each radius a row group.
+Both read the dict that :func:`placecell.evaluation.evaluate.evaluate` returns (metrics.json's
+content). ``metrics.md`` has, per query set, the paper's table (rows Recall@1 and Recall@1 %,
+columns the maps and their mean, at 18 m), then every number at every radius, each radius a row
+group.
 """
 
 from __future__ import annotations
@@ -10,14 +11,16 @@ from __future__ import annotations
 from typing import Any
 
 from placecell.evaluation import metrics as M
+from placecell.evaluation.schema import (
+    CHANCE_1,
+    F1MAX,
+    PERCENT_KEYS,
+    PERCENT_LABELS,
+    RECALL_1,
+    recall_key,
+)
 
 HEADLINE_RADIUS = 18.0  # the paper's (LCPR's) radius
-PERCENT_KEY = {"classes": "1%cls", "database": "1%db", "queries": "1%q"}
-PERCENT_LABEL = {
-    "1%cls": "1 % of the classes (the paper)",
-    "1%db": "1 % of the map's database (PointNetVLAD)",
-    "1%q": "1 % of the map's queries",
-}
 
 
 def headline_radius(radii: list[float]) -> str:
@@ -26,9 +29,10 @@ def headline_radius(radii: list[float]) -> str:
 
 
 def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[list[Any]]]:
-    """Columns and rows (maps, then mean) of the console summary: Recall@1 at every radius, Recall@1 %."""
+    """Columns and rows (maps, then mean) of the console summary: Recall@1 at every radius,
+    Recall@1 %."""
     m = result["metrics"]
-    pk = PERCENT_KEY[result.get("percent_of", "classes")]
+    pk = PERCENT_KEYS[result.get("percent_of", "classes")]
     radii = [M.radius_key(r) for r in m["radii"]]
     hk = headline_radius(m["radii"])
     cols = [
@@ -44,16 +48,16 @@ def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[li
     rows = []
     for name, mm in [*s["maps"].items(), ("mean (MAR)", s["mean"])]:
         rr = mm.get("radii", {})
-        get = lambda r, key: rr.get(r, {}).get(key)  # noqa: E731
+        get = lambda r, key, rr=rr: rr.get(r, {}).get(key)  # noqa: E731
         rows.append(
             [
                 name,
                 mm.get("n_queries"),
                 mm.get("n_unmatched"),
-                *(get(r, "recall@1") for r in radii),
-                get(hk, f"recall@{pk}"),
-                get(hk, "chance@1"),
-                get(hk, "pr_f1max"),
+                *(get(r, RECALL_1) for r in radii),
+                get(hk, recall_key(pk)),
+                get(hk, CHANCE_1),
+                get(hk, F1MAX),
             ]
         )
     return cols, rows
@@ -80,11 +84,11 @@ def _set_lines(qset: str, s: dict, m: dict, pk: str) -> list[str]:
     lines = [
         f"## {qset} queries",
         "",
-        f"Paper layout, radius {hk} m, 1 % = {PERCENT_LABEL[pk]}:",
+        f"Paper layout, radius {hk} m, 1 % = {PERCENT_LABELS[pk]}:",
         "",
         *header,
-        _row("Recall@1", "", cell(hk, "recall@1")),
-        _row("Recall@1 %", "", cell(hk, f"recall@{pk}")),
+        _row("Recall@1", "", cell(hk, RECALL_1)),
+        _row("Recall@1 %", "", cell(hk, recall_key(pk))),
         "",
         "All radii:",
         "",
@@ -94,15 +98,15 @@ def _set_lines(qset: str, s: dict, m: dict, pk: str) -> list[str]:
         _row("database", "", per_map(lambda x: x["db_size"])),
     ]
     for key, label in [("1%cls", "classes"), ("1%db", "database"), ("1%q", "queries")]:
-        lines.append(_row(f"K of 1 % {label}", "", per_map(lambda x: x["k"][key])))
+        lines.append(_row(f"K of 1 % {label}", "", per_map(lambda x, key=key: x["k"][key])))
     keys = [
-        ("recall@1", "Recall@1"),
-        ("chance@1", "chance@1"),
-        *((f"recall@{k}", f"Recall@{k}") for k in m["ks"] if k != 1),
-        ("recall@1%cls", "Recall@1 % classes"),
-        ("recall@1%db", "Recall@1 % database"),
-        ("recall@1%q", "Recall@1 % queries"),
-        ("pr_f1max", "F1max"),
+        (RECALL_1, "Recall@1"),
+        (CHANCE_1, CHANCE_1),
+        *((recall_key(k), f"Recall@{k}") for k in m["ks"] if k != 1),
+        (recall_key("1%cls"), "Recall@1 % classes"),
+        (recall_key("1%db"), "Recall@1 % database"),
+        (recall_key("1%q"), "Recall@1 % queries"),
+        (F1MAX, "F1max"),
     ]
     for r in m["radii"]:
         rk = M.radius_key(r)
@@ -114,9 +118,10 @@ def _set_lines(qset: str, s: dict, m: dict, pk: str) -> list[str]:
 
 
 def render_markdown(result: dict) -> str:
-    """metrics.md: per query set the paper's table (Recall@1 / Recall@1 % at 18 m), then every radius."""
+    """metrics.md: per query set the paper's table (Recall@1 / Recall@1 % at 18 m), then every
+    radius."""
     m = result["metrics"]
-    pk = PERCENT_KEY[result.get("percent_of", "classes")]
+    pk = PERCENT_KEYS[result.get("percent_of", "classes")]
     ds, ix = result["dataset"], result["index"]
     distance = (
         "retrieved cell centre (φ⁻¹, the paper)"
@@ -126,11 +131,14 @@ def render_markdown(result: dict) -> str:
     lines = [
         "# placecell evaluation",
         "",
-        f"- dataset: `{ds['root']}` ({ds['kind']}); protocol **{result['protocol']}** — {result['description']}",
-        f"- distance: {distance}; classes C = {m['num_classes']:,}; 1 % of classes = {m['k_one_percent_classes']}",
+        f"- dataset: `{ds['root']}` ({ds['kind']}); protocol **{result['protocol']}** — "
+        f"{result['description']}",
+        f"- distance: {distance}; classes C = {m['num_classes']:,}; "
+        f"1 % of classes = {m['k_one_percent_classes']}",
         f"- model checksum `{result['model_checksum'][:16]}`; index {ix['kind']} ({ix['metric']}); "
         f"K retrieved {result['k_retrieved']}; scan problems: {result['problems']['count']}",
-        "- chance@K = expected Recall@K of a uniformly random retrieval; F1max counts unmatched queries too",
+        "- chance@K = expected Recall@K of a uniformly random retrieval; "
+        "F1max counts unmatched queries too",
         "",
     ]
     for qset, s in m["sets"].items():

@@ -1,4 +1,4 @@
-"""Retrieval metrics as pure functions of retrieval results (SPEC §5).
+"""Retrieval metrics as pure functions of retrieval results.
 
 Everything here is computed from a :class:`Retrievals` table alone (query positions, the top-K
 retrieved database scans with their cell centres, exact poses and scores, and per-query counts
@@ -26,7 +26,8 @@ Definitions:
   away). F1max is the best F1 over τ; ``pr_unmatched_accepted`` counts the unmatched queries
   accepted at its τ (each one a false positive unless its top-1 lies within R).
 
-Scores are "higher is more similar" (inner product, or −L2 distance; see :mod:`placecell.evaluation.index`).
+Scores are "higher is more similar" (inner product, or −L2 distance; see
+:mod:`placecell.evaluation.index`).
 
 Example::
 
@@ -40,9 +41,6 @@ Example::
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -51,6 +49,16 @@ from scipy.spatial import cKDTree
 from scipy.special import gammaln
 
 from placecell.evaluation.pr import f1_max, pr_curve  # noqa: F401 - pr_curve re-exported (M.pr_curve)
+from placecell.evaluation.schema import (
+    MEAN_FIELDS,
+    MapMetrics,
+    MeanMetrics,
+    Metrics,
+    chance_key,
+    pr_key,
+    radius_key,
+    recall_key,
+)
 
 RADII: tuple[float, ...] = (2.0, 5.0, 9.0, 18.0, 25.0)
 FIXED_KS: tuple[int, ...] = (1, 5, 10)
@@ -67,13 +75,9 @@ def k_one_percent_database(db_size: int) -> int:
     return max(int(round(int(db_size) / 100.0)), 1)
 
 
-def radius_key(radius: float) -> str:
-    """JSON key of a radius: ``18.0 → "18"``, ``2.5 → "2.5"``."""
-    return f"{float(radius):g}"
-
-
 def distances(true_xy: np.ndarray, retrieved_xy: np.ndarray) -> np.ndarray:
-    """Euclidean distances (Q, K) from each query (Q, 2) to its retrieved positions (Q, K, 2); NaN pads."""
+    """Euclidean distances (Q, K) from each query (Q, 2) to its retrieved positions (Q, K, 2); NaN
+    pads."""
     diff = (
         np.asarray(retrieved_xy, dtype=np.float64)
         - np.asarray(true_xy, dtype=np.float64)[:, None, :]
@@ -89,7 +93,8 @@ def hits(dist: np.ndarray, k: int, radius: float) -> np.ndarray:
 
 
 def recall(dist: np.ndarray, k: int, radius: float) -> float:
-    """Recall@k at ``radius``: the fraction of queries (rows of ``dist``) with a hit; NaN for none."""
+    """Recall@k at ``radius``: the fraction of queries (rows of ``dist``) with a hit; NaN for
+    none."""
     if len(dist) == 0:
         return float("nan")
     return float(np.mean(hits(dist, k, radius)))
@@ -223,8 +228,9 @@ class Retrievals:
     def top1_pr_inputs(
         self, radius: float, distance: str = "cell"
     ) -> tuple[np.ndarray, np.ndarray, int]:
-        """What :func:`pr_curve` / :func:`f1_max` take at one evaluated radius: top-1 scores, whether
-        each top-1 lies within it, and the positives (queries with a database scan within it)."""
+        """What :func:`pr_curve` / :func:`f1_max` take at one evaluated radius: top-1 scores,
+        whether each top-1 lies within it, and the positives (queries with a database scan within
+        it)."""
         j = list(self.radii).index(radius)
         top1 = self.score[:, 0] if len(self) else np.zeros(0)
         return (
@@ -240,7 +246,8 @@ def k_needed(
     query_counts: Sequence[int],
     ks: Sequence[int] = FIXED_KS,
 ) -> int:
-    """How many neighbours to retrieve so that every reported K (fixed and all 1 % kinds) is covered."""
+    """How many neighbours to retrieve so that every reported K (fixed and all 1 % kinds) is
+    covered."""
     return max(
         [
             *ks,
@@ -251,9 +258,12 @@ def k_needed(
     )
 
 
+MEAN_KEYS = {pr_key(f) for f in MEAN_FIELDS}
+
+
 def map_metrics(
     ret: Retrievals, num_classes: int, distance: str = "cell", ks: Sequence[int] = FIXED_KS
-) -> dict:
+) -> MapMetrics:
     """Metrics of the queries of ONE map and ONE query set (see the module docstring)."""
     db_size = int(ret.db_size.max()) if len(ret) else 0
     k_cls, k_db = k_one_percent_classes(num_classes), k_one_percent_database(db_size)
@@ -261,7 +271,7 @@ def map_metrics(
     k_q = k_one_percent_database(int(matched.sum()))
     ks = {**{str(k): int(k) for k in ks}, "1%cls": k_cls, "1%db": k_db, "1%q": k_q}
     dist, pos = ret.dist(distance)[matched], ret.positives(distance)
-    out: dict = {
+    out: MapMetrics = {
         "n_queries": int(matched.sum()),
         "n_unmatched": int((~matched).sum()),
         "db_size": db_size,
@@ -271,28 +281,28 @@ def map_metrics(
     for j, r in enumerate(ret.radii):
         row: dict[str, float] = {}
         for name, k in ks.items():
-            row[f"recall@{name}"] = recall(dist, k, r)
+            row[recall_key(name)] = recall(dist, k, r)
             chance = chance_recall(ret.db_size[matched], pos[matched, j], k)
-            row[f"chance@{name}"] = float(np.mean(chance)) if len(chance) else float("nan")
+            row[chance_key(name)] = float(np.mean(chance)) if len(chance) else float("nan")
         top1, correct, positives = ret.top1_pr_inputs(r, distance)
         best = f1_max(top1, correct, positives)
         best["unmatched_accepted"] = int(
             np.sum(~matched & (top1 >= best["threshold"]))
         )  # NaN τ: none
-        row.update({f"pr_{key}": v for key, v in best.items()})
+        row.update({pr_key(key): v for key, v in best.items()})
         out["radii"][radius_key(r)] = row
     return out
 
 
 def summarize(
     ret: Retrievals, num_classes: int, distance: str = "cell", ks: Sequence[int] = FIXED_KS
-) -> dict:
+) -> Metrics:
     """All metrics: per query set, per map, per radius, plus the mean across maps (MAR)."""
     sets: dict = {}
     for qset in sorted(set(ret.query_set)):
         in_set = np.array([s == qset for s in ret.query_set])
         maps = {}
-        for name in sorted(set(ret.map_name[i] for i in np.flatnonzero(in_set))):
+        for name in sorted({ret.map_name[i] for i in np.flatnonzero(in_set)}):
             mask = in_set & np.array([m == name for m in ret.map_name])
             maps[name] = map_metrics(ret.subset(mask), num_classes, distance, ks)
         sets[qset] = {"maps": maps, "mean": mean_over_maps(maps)}
@@ -306,10 +316,11 @@ def summarize(
     }
 
 
-def mean_over_maps(maps: dict) -> dict:
-    """MAR: the unweighted mean of each per-map number over maps that have matched queries (NaN if none)."""
+def mean_over_maps(maps: dict[str, MapMetrics]) -> MeanMetrics:
+    """MAR: the unweighted mean of each per-map number over maps that have matched queries (NaN if
+    none)."""
     used = [m for m in maps.values() if m["n_queries"] > 0]
-    out: dict = {
+    out: MeanMetrics = {
         "n_maps": len(used),
         "n_queries": int(sum(m["n_queries"] for m in used)),
         "radii": {},
@@ -321,129 +332,6 @@ def mean_over_maps(maps: dict) -> dict:
         out["radii"][rk] = {
             key: float(np.mean([m["radii"][rk][key] for m in used])) if used else float("nan")
             for key in row
-            if key.startswith(("recall@", "chance@")) or key == "pr_f1max"
+            if key.startswith((recall_key(""), chance_key(""))) or key in MEAN_KEYS
         }
     return out
-
-
-# retrievals.csv ---------------------------------------------------------------------------------
-CSV_COLUMNS = (
-    "query_token",
-    "map",
-    "query_set",
-    "matched",
-    "x",
-    "y",
-    "db_size",
-    "positives_cell",
-    "positives_pose",
-    "db_tokens",
-    "db_cell_x",
-    "db_cell_y",
-    "db_x",
-    "db_y",
-    "dist_cell",
-    "dist_pose",
-    "scores",
-)
-CSV_HELP = """\
-placecell retrievals: one row per query. List columns hold the top-K in rank order, joined by ';'
-(an empty entry = padding where the map's database has fewer than K scans).
-query_token, map, query_set (val/test), matched (1 = the query's cell holds a database scan; recall
-counts matched queries only), x, y (true position, m), db_size (scans in the map's database),
-positives_cell / positives_pose (per radius of the meta line: database scans whose cell centre /
-exact pose lies within it), db_tokens, db_cell_x / db_cell_y (cell centres = phi^-1 of the retrieved
-scans), db_x / db_y (their exact poses), dist_cell / dist_pose (distances from the true position),
-scores (higher = more similar). `placecell.evaluation.evaluate.recompute_from_csv` recomputes metrics.json from
-this file alone."""
-
-
-def write_csv(ret: Retrievals, meta: dict) -> str:
-    """The CSV text of ``ret``: ``#`` comment lines (help, then ``# meta {json}``), header, rows."""
-    buf = io.StringIO()
-    for line in CSV_HELP.splitlines():
-        buf.write(f"# {line}\n")
-    buf.write(
-        f"# meta {json.dumps({**meta, 'radii': [float(r) for r in ret.radii]}, sort_keys=True)}\n"
-    )
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
-    dc, dp = ret.dist("cell"), ret.dist("pose")
-    for i in range(len(ret)):
-        w.writerow(
-            [
-                ret.query_token[i],
-                ret.map_name[i],
-                ret.query_set[i],
-                int(bool(ret.matched[i])),
-                _num(ret.true_xy[i, 0]),
-                _num(ret.true_xy[i, 1]),
-                int(ret.db_size[i]),
-                _join(ret.positives_cell[i], int),
-                _join(ret.positives_pose[i], int),
-                ";".join(ret.db_token[i]),
-                _join(ret.cell_xy[i, :, 0]),
-                _join(ret.cell_xy[i, :, 1]),
-                _join(ret.pose_xy[i, :, 0]),
-                _join(ret.pose_xy[i, :, 1]),
-                _join(dc[i]),
-                _join(dp[i]),
-                _join(ret.score[i]),
-            ]
-        )
-    return buf.getvalue()
-
-
-def read_csv(text: str, source: str = "retrievals.csv") -> tuple[Retrievals, dict]:
-    """Inverse of :func:`write_csv`: the retrievals and the meta dict. Raises ValueError naming ``source``."""
-    lines = text.splitlines()
-    meta_lines = [ln for ln in lines if ln.startswith("# meta ")]
-    if not meta_lines:
-        raise ValueError(f"{source}: no '# meta' line; this is not a placecell retrievals.csv")
-    meta = json.loads(meta_lines[0][len("# meta ") :])
-    rows = list(csv.reader(ln for ln in lines if not ln.startswith("#")))
-    if not rows or tuple(rows[0]) != CSV_COLUMNS:
-        raise ValueError(f"{source}: header {rows[0] if rows else None} is not {list(CSV_COLUMNS)}")
-    col = {name: [r[j] for r in rows[1:]] for j, name in enumerate(CSV_COLUMNS)}
-
-    def lists(name: str, dt: type = float) -> np.ndarray:
-        return np.array(
-            [_split(v, dt) for v in col[name]], dtype=np.float64 if dt is float else np.int64
-        )
-
-    n, radii = len(rows) - 1, tuple(float(r) for r in meta["radii"])
-    k = max((len(v.split(";")) for v in col["db_tokens"]), default=0)
-    shape2 = lambda a: a.reshape(n, len(radii))  # noqa: E731
-    ret = Retrievals(
-        col["query_token"],
-        col["map"],
-        col["query_set"],
-        np.array([v == "1" for v in col["matched"]], dtype=bool),
-        np.stack(
-            [np.array(col["x"], dtype=np.float64), np.array(col["y"], dtype=np.float64)], axis=1
-        ).reshape(n, 2),
-        np.array(col["db_size"], dtype=np.int64),
-        shape2(lists("positives_cell", int)),
-        shape2(lists("positives_pose", int)),
-        [v.split(";") for v in col["db_tokens"]],
-        np.stack([lists("db_cell_x"), lists("db_cell_y")], axis=-1).reshape(n, k, 2),
-        np.stack([lists("db_x"), lists("db_y")], axis=-1).reshape(n, k, 2),
-        lists("scores").reshape(n, k),
-        radii,
-    )
-    return ret, meta
-
-
-def _num(v: float) -> str:
-    """Shortest text that reads back to the same float64 (so recomputed metrics are equal); '' for NaN."""
-    return "" if np.isnan(v) else repr(float(v))
-
-
-def _join(values: np.ndarray, kind: type = float) -> str:
-    return ";".join(str(int(v)) if kind is int else _num(v) for v in values)
-
-
-def _split(text: str, kind: type) -> list:
-    if kind is int:
-        return [int(v) for v in text.split(";")] if text else []
-    return [float(v) if v else float("nan") for v in text.split(";")]

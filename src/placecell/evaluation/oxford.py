@@ -1,12 +1,14 @@
-"""The PointNetVLAD Oxford evaluation of a trained model or Scan Context: AR@1, AR@1 %, rankings.csv.
+"""The PointNetVLAD Oxford evaluation of a trained model or Scan Context: AR@1, AR@1 %,
+rankings.csv.
 
 The protocol itself (which run is a database for which queries, 25 m positives, 1 % of each
-database) is :func:`placecell.data.protocol.oxford_protocol`; this module runs a method through it
+database) is :func:`placecell.evaluation.oxford_protocol.oxford_protocol`; this module runs a method through it
 and writes an output folder like :mod:`placecell.evaluation.evaluate` does::
 
     oxford.json     AR@1, AR@1 %, the mean Recall@N curve (N = 1..25), every pair's numbers
     oxford.md       the headline numbers and a table per database run
-    rankings.csv    one row per (pair, query): its top K database tokens and their distances in metres
+    rankings.csv    one row per (pair, query): its top K database tokens and their distances
+                    in metres
 
 Every number in ``oxford.json`` is what :func:`recompute_from_csv` gets back from
 ``rankings.csv`` alone. Scans that fail to load are reported and counted and left out of the
@@ -34,7 +36,7 @@ import numpy as np
 
 from placecell import __version__
 from placecell.baselines.scan_context import ScanContext, ScanContextDatabase
-from placecell.data.base import ProblemLog, ScanRecord
+from placecell.data.base import Dataset, ProblemLog, ScanRecord
 from placecell.errors import DataError
 from placecell.evaluation import metrics
 from placecell.evaluation import oxford_protocol as protocol
@@ -60,7 +62,9 @@ class ModelEncoder:
     checkpoint: Path | str
     workers: int = 0
 
-    def encode(self, dataset: Any, records: Sequence[ScanRecord]) -> tuple[np.ndarray, ProblemLog]:
+    def encode(
+        self, dataset: Dataset, records: Sequence[ScanRecord]
+    ) -> tuple[np.ndarray, ProblemLog]:
         from placecell.evaluation.embed import embed_records
         from placecell.evaluation.retrieval import EmbedSettings
         from placecell.models.trained import load_trained
@@ -97,7 +101,9 @@ class ScanContextEncoder:
     def for_submaps(cls) -> ScanContextEncoder:
         return cls(ScanContext(max_range=1.5, lidar_height=1.0))
 
-    def encode(self, dataset: Any, records: Sequence[ScanRecord]) -> tuple[np.ndarray, ProblemLog]:
+    def encode(
+        self, dataset: Dataset, records: Sequence[ScanRecord]
+    ) -> tuple[np.ndarray, ProblemLog]:
         descs, problems = map_scans(
             dataset,
             records,
@@ -133,15 +139,16 @@ class ScanContextEncoder:
 
 def evaluate_oxford(
     method: Any,
-    dataset: Any,
+    dataset: Dataset,
     out_dir: Path | str,
     *,
     runs: Sequence[str] | None = None,
     all_scans_are_queries: bool = False,
 ) -> dict[str, Any]:
-    """Encode every scan of ``runs``, rank each pair's queries, write the folder; returns oxford.json.
+    """Encode every scan of ``runs``, rank each pair's queries, write the folder; returns
+    oxford.json.
 
-    ``runs`` None uses every run; pass :func:`placecell.data.protocol.evaluation_runs` for the 23 of
+    ``runs`` None uses every run; pass :func:`placecell.evaluation.oxford_protocol.evaluation_runs` for the 23 of
     the published numbers. ``all_scans_are_queries`` drops the four test regions (data that is not
     Oxford RobotCar in this format).
     """
@@ -199,8 +206,8 @@ def write_rankings(
 
     buf = io.StringIO()
     buf.write(
-        f"# placecell Oxford rankings: a query is correct at N if one of its first N distances is <= "
-        f"{protocol.RADIUS:g} m; Recall@1 % uses K = max(round(database_size / 100), 1)\n"
+        "# placecell Oxford rankings: a query is correct at N if one of its first N distances is "
+        f"<= {protocol.RADIUS:g} m; Recall@1 % uses K = max(round(database_size / 100), 1)\n"
     )
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CSV_COLUMNS)
@@ -256,20 +263,7 @@ def recompute_from_csv(path: Path | str) -> dict[str, Any]:
             entry["recall@N"] = ((np.cumsum(hit[:, :n], axis=1) > 0).mean(axis=0) * 100).tolist()
             entry["recall@1%"] = float(hit[:, :k1].any(axis=1).mean() * 100)
         per_pair.append(entry)
-    used = [p for p in per_pair if p["evaluated"]]
-    n = min((len(p["recall@N"]) for p in used), default=0)
-    curve = np.mean([p["recall@N"][:n] for p in used], axis=0) if used else np.zeros(0)
-    return {
-        "AR@1": float(curve[0]) if n else float("nan"),
-        "AR@1%": float(np.mean([p["recall@1%"] for p in used])) if used else float("nan"),
-        "recall@N": curve.tolist(),
-        "pairs": len(used),
-        "pairs_without_queries": len(per_pair) - len(used),
-        "queries_evaluated": int(sum(p["evaluated"] for p in used)),
-        "radius_m": protocol.RADIUS,
-        "one_percent_of": "database size per pair: max(round(|db| / 100), 1) (PointNetVLAD)",
-        "per_pair": per_pair,
-    }
+    return protocol.average_pairs(per_pair, protocol.RADIUS)
 
 
 def render_markdown(result: dict[str, Any]) -> str:
@@ -281,8 +275,9 @@ def render_markdown(result: dict[str, Any]) -> str:
     lines = [
         f"# Oxford (PointNetVLAD protocol): {result.get('method', '?')}",
         "",
-        f"- dataset: `{result.get('dataset', '?')}`; {len(result.get('runs', []))} runs, {result['pairs']} "
-        f"(database, query) pairs, {result['queries_evaluated']:,} evaluated queries; positives within "
+        f"- dataset: `{result.get('dataset', '?')}`; {len(result.get('runs', []))} runs, "
+        f"{result['pairs']} (database, query) pairs, {result['queries_evaluated']:,} evaluated "
+        "queries; positives within "
         f"{result['radius_m']:g} m; 1 % = {result['one_percent_of']}",
         f"- scans that failed to load (left out): {result.get('problems', {}).get('count', 0)}",
         "",

@@ -91,7 +91,8 @@ class OxfordPair:
 
 
 def evaluation_runs(root: Path) -> list[str]:
-    """PointNetVLAD's 23 evaluation runs: fixed indices into the sorted listing of the ``oxford`` folder."""
+    """PointNetVLAD's 23 evaluation runs: fixed indices into the sorted listing of the ``oxford``
+    folder."""
     folder = oxford_folder(root)
     try:
         names = sorted(os.listdir(folder))  # as generate_test_sets.py: every entry, sorted
@@ -116,7 +117,8 @@ def in_regions(
     regions: Sequence[tuple[float, float]] | None = TEST_REGIONS,
     half_width: float = REGION_HALF_WIDTH,
 ) -> np.ndarray:
-    """(N,) bool: inside any square test region (strict bounds, as PointNetVLAD); all True for ``None``."""
+    """(N,) bool: inside any square test region (strict bounds, as PointNetVLAD); all True for
+    ``None``."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     if regions is None:
         return np.ones(len(xy), dtype=bool)
@@ -133,8 +135,9 @@ def oxford_protocol(
 ) -> list[OxfordPair]:
     """Every run against every other run (see the module docstring).
 
-    ``runs`` defaults to every run in ``records``; pass :func:`evaluation_runs` for PointNetVLAD's 23.
-    ``regions=None`` makes every scan a query (data other than Oxford RobotCar).
+    ``runs`` defaults to every run in ``records``; pass :func:`evaluation_runs` for
+    PointNetVLAD's 23. ``regions=None`` makes every scan a query (data other than Oxford
+    RobotCar).
     """
     from scipy.spatial import cKDTree
 
@@ -177,7 +180,8 @@ def pair_recall(pair: OxfordPair, ranked: np.ndarray, max_n: int = RECALL_N) -> 
     ranked = np.asarray(ranked, dtype=np.int64)
     if ranked.ndim != 2 or len(ranked) != len(pair.queries):
         raise ValueError(
-            f"pair {pair.database_run} ← {pair.query_run}: ranked must be ({len(pair.queries)}, K), "
+            f"pair {pair.database_run} ← {pair.query_run}: "
+            f"ranked must be ({len(pair.queries)}, K), "
             f"got {ranked.shape}"
         )
     k1 = pair.k_one_percent
@@ -202,10 +206,17 @@ def pair_recall(pair: OxfordPair, ranked: np.ndarray, max_n: int = RECALL_N) -> 
 def oxford_recall(
     pairs: Sequence[OxfordPair], rankings: Sequence[np.ndarray], max_n: int = RECALL_N
 ) -> dict:
-    """AR@1, AR@1 % and the mean Recall@N curve over pairs (pairs without evaluated queries are left out, counted)."""
+    """AR@1, AR@1 % and the mean Recall@N curve over pairs (pairs without evaluated queries are left
+    out, counted)."""
     if len(pairs) != len(rankings):
         raise ValueError(f"{len(pairs)} pairs but {len(rankings)} rankings")
     per_pair = [pair_recall(p, r, max_n) for p, r in zip(pairs, rankings)]
+    return average_pairs(per_pair, float(pairs[0].radius) if pairs else RADIUS)
+
+
+def average_pairs(per_pair: list[dict], radius: float) -> dict:
+    """PointNetVLAD's averaging: AR@1, AR@1 % and the Recall@N curve over the pairs with evaluated
+    queries (the others are counted, not averaged)."""
     used = [p for p in per_pair if p["evaluated"] > 0]
     n = min((len(p["recall@N"]) for p in used), default=0)
     curve = np.mean([p["recall@N"][:n] for p in used], axis=0) if used else np.zeros(0)
@@ -216,7 +227,7 @@ def oxford_recall(
         "pairs": len(used),
         "pairs_without_queries": len(per_pair) - len(used),
         "queries_evaluated": int(sum(p["evaluated"] for p in used)),
-        "radius_m": float(pairs[0].radius) if pairs else RADIUS,
+        "radius_m": radius,
         "one_percent_of": "database size per pair: max(round(|db| / 100), 1) (PointNetVLAD)",
         "per_pair": per_pair,
     }
@@ -225,10 +236,11 @@ def oxford_recall(
 def rank_by_embedding(
     pairs: Sequence[OxfordPair], embeddings: np.ndarray, k: int = RECALL_N
 ) -> list[np.ndarray]:
-    """Per pair, (Q, K) database positions ranked by exact L2 distance (PointNetVLAD's KD-tree on embeddings).
+    """Per pair, (Q, K) database positions ranked by exact L2 distance (PointNetVLAD's KD-tree on
+    embeddings).
 
-    ``embeddings`` (len(records), D) is row-aligned with the records given to :func:`oxford_protocol`;
-    K = max(k, the pair's 1 % K), capped at the database size.
+    ``embeddings`` (len(records), D) is row-aligned with the records given to
+    :func:`oxford_protocol`; K = max(k, the pair's 1 % K), capped at the database size.
     """
     import faiss
 

@@ -1,4 +1,5 @@
-"""Evaluation figures drawn from a :class:`~placecell.evaluation.metrics.Retrievals` table (PNG, matplotlib Agg).
+"""Evaluation figures drawn from a
+:class:`~placecell.evaluation.metrics.Retrievals` table (PNG, matplotlib Agg).
 
 An evaluation's figure is one query set, one line per map: recall against K, recall against the
 radius, and the precision–recall curve of the top-1 retrieval over the score threshold. A study's
@@ -80,7 +81,8 @@ def recall_vs_radius(
     title: str = "",
     max_radius: float = 30.0,
 ) -> Path:
-    """Recall@k against the match radius (0.5 m to ``max_radius``), per map; reported radii dotted."""
+    """Recall@k against the match radius (0.5 m to ``max_radius``), per map; reported radii
+    dotted."""
     plt, fig, ax = _figure()
     radii = np.linspace(0.5, max_radius, 60)
     for name, sub in _by_map(ret):
@@ -98,7 +100,8 @@ def recall_vs_radius(
 def precision_recall(
     ret: M.Retrievals, path: Path, radius: float, distance: str = "cell", title: str = ""
 ) -> Path:
-    """Precision–recall of the top-1 retrieval over the score threshold, matched and unmatched queries."""
+    """Precision–recall of the top-1 retrieval over the score threshold, matched and unmatched
+    queries."""
     plt, fig, ax = _figure()
     for name, sub in _by_map(ret, matched_only=False):
         inputs = sub.top1_pr_inputs(radius, distance)
@@ -132,7 +135,8 @@ def recall_vs_time(
     ylabel: str,
     title: str = "",
 ) -> Path:
-    """Recall against training seconds: per method a faint line per seed and the mean over seeds in bold.
+    """Recall against training seconds: per method a faint line per seed and the mean over seeds in
+    bold.
 
     ``curves``: method → per seed a list of (training seconds, recall). Seeds with as many points
     (snapshots at the same steps) are averaged point by point, time and recall; otherwise the mean
@@ -197,7 +201,8 @@ def recall_vs_radius_methods(
 def precision_recall_methods(
     curves: dict[str, dict], path: Path, radius: float, title: str = ""
 ) -> Path:
-    """Precision–recall of the top-1, one line per method (``curves``: method → precision, recall, f1max, n_queries)."""
+    """Precision–recall of the top-1, one line per method (``curves``: method → precision, recall,
+    f1max, n_queries)."""
     plt, fig, ax = _figure()
     for i, (method, c) in enumerate(curves.items()):
         ax.plot(

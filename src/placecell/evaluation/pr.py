@@ -1,7 +1,8 @@
-"""Precision, recall and F1max of the top-1 retrieval over a score threshold (the loop-closure view).
+"""Precision, recall and F1max of the top-1 retrieval over a score threshold (the loop-closure
+view).
 
-Re-exported by :mod:`placecell.evaluation.metrics`, which applies it per map and query set to *all* queries,
-matched and unmatched. The definitions, for one query set of one map and one radius R:
+Re-exported by :mod:`placecell.evaluation.metrics`, which applies it per map and query set to *all*
+queries, matched and unmatched. The definitions, for one query set of one map and one radius R:
 
 - every query has a top-1 retrieval with a score (higher = more similar); it is **accepted**
   at threshold τ when score ≥ τ (a query with nothing retrieved, NaN score, never is);

@@ -14,11 +14,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from placecell.data.base import ProblemLog, ScanRecord
+from placecell.config import Config, EvalConfig
+from placecell.data.base import Dataset, ProblemLog, ScanRecord
 from placecell.errors import DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation.embed import embed_records, surviving
 from placecell.evaluation.index import PlaceIndex, model_checksum
+from placecell.models.place_model import PlaceModel
+from placecell.places.protocols import Split
 
 QUERY_SETS = ("val", "test")
 
@@ -35,8 +38,9 @@ class EmbedSettings:
     device: str | None = None
 
     @classmethod
-    def from_config(cls, cfg: Any, workers: int = 0, device: str | None = None) -> EmbedSettings:
-        """The settings of a run's :class:`placecell.config.Config`: its decimation, points, eval seed."""
+    def from_config(cls, cfg: Config, workers: int = 0, device: str | None = None) -> EmbedSettings:
+        """The settings of a run's :class:`placecell.config.Config`: its decimation, points, eval
+        seed."""
         return cls(
             decimation=cfg.augment.decimation,
             num_points=cfg.augment.points_per_sample,
@@ -47,21 +51,43 @@ class EmbedSettings:
         )
 
 
+EvalSource = EvalConfig | Config | None
+"""Where evaluation settings come from: an eval section, a whole run config (its ``eval`` and
+its augmentation), or None for the defaults."""
+
+
+class SearchIndex(Protocol):
+    """What retrieval needs of an index: per map, its database rows and a top-K search."""
+
+    @property
+    def maps(self) -> list[str]: ...
+
+    def rows_of(self, map_name: str) -> np.ndarray: ...
+
+    def search(
+        self, map_name: str, queries: np.ndarray, k: int
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+
 class Retriever(Protocol):
     """What evaluation needs of a method: encode scans, index database encodings per map.
 
     The index answers ``maps``, ``rows_of(map)``, ``search(map, encodings, k) -> (scores, rows)``
-    (higher score = more similar), ``meta`` (an :class:`~placecell.evaluation.index.IndexMeta`) and ``schema``
-    (``model_checksum``, ``kind``, ``metric``, ``score``, ``counts``), as :class:`PlaceIndex` does.
+    (higher score = more similar), ``meta`` (an
+    :class:`~placecell.evaluation.index_meta.IndexMeta`) and
+    ``schema`` (``model_checksum``, ``kind``, ``metric``, ``score``, ``counts``), as
+    :class:`PlaceIndex` does.
     """
 
     def encode(
-        self, dataset: Any, records: Sequence[ScanRecord], description: str
+        self, dataset: Dataset, records: Sequence[ScanRecord], description: str
     ) -> tuple[np.ndarray, ProblemLog]:
         """Encodings of the loadable scans among ``records`` (in order) and the problems."""
         ...
 
-    def index(self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any) -> Any: ...
+    def index(
+        self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Split
+    ) -> SearchIndex: ...
 
     def describe(self) -> dict[str, Any]:
         """What metrics.json records about the method (e.g. ``{"embedding": ...}``)."""
@@ -70,20 +96,23 @@ class Retriever(Protocol):
 
 @dataclass
 class ModelRetriever:
-    """A place model: :func:`embed_records` with ``embed`` settings, a FAISS :class:`PlaceIndex` of ``kind``."""
+    """A place model: :func:`embed_records` with ``embed`` settings, a FAISS :class:`PlaceIndex` of
+    ``kind``."""
 
-    model: Any
+    model: PlaceModel
     embed: EmbedSettings
     kind: str = "exact"
 
     def encode(
-        self, dataset: Any, records: Sequence[ScanRecord], description: str
+        self, dataset: Dataset, records: Sequence[ScanRecord], description: str
     ) -> tuple[np.ndarray, ProblemLog]:
         return embed_records(
             self.model, dataset, records, description=description, **asdict(self.embed)
         )
 
-    def index(self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any) -> PlaceIndex:
+    def index(
+        self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Split
+    ) -> PlaceIndex:
         return PlaceIndex.build(
             encodings,
             records,
@@ -97,14 +126,14 @@ class ModelRetriever:
         return {"embedding": asdict(self.embed)}
 
 
-def eval_setting(cfg_eval: Any, name: str, default: Any) -> Any:
+def eval_setting(cfg_eval: EvalSource, name: str, default: Any) -> Any:
     """A field of an EvalConfig (or of a whole Config's ``eval``), or the default."""
     cfg_eval = getattr(cfg_eval, "eval", cfg_eval)
     return getattr(cfg_eval, name, default) if cfg_eval is not None else default
 
 
 def retrieve(
-    index: Any,
+    index: SearchIndex,
     emb: np.ndarray,
     queries: Sequence[ScanRecord],
     matched: np.ndarray,
@@ -112,7 +141,8 @@ def retrieve(
     k: int,
     radii: Sequence[float],
 ) -> M.Retrievals:
-    """Search every query among its own map's database and tabulate the top ``k`` (see Retrievals)."""
+    """Search every query among its own map's database and tabulate the top ``k`` (see
+    Retrievals)."""
     radii = tuple(float(r) for r in radii)
     parts = []
     names = np.array([q.map_name for q in queries])
@@ -148,8 +178,9 @@ def retrieve(
     return M.Retrievals.concat(parts)
 
 
-def query_records(split: Any, which: str) -> tuple[list[ScanRecord], np.ndarray]:
-    """All queries of one set over the evaluated maps (matched first per map) and their matched flags."""
+def query_records(split: Split, which: str) -> tuple[list[ScanRecord], np.ndarray]:
+    """All queries of one set over the evaluated maps (matched first per map) and their matched
+    flags."""
     recs, flags = [], []
     for m in split.eval_maps():
         hit, miss = split.queries(m, which, matched=True), split.queries(m, which, matched=False)
@@ -158,7 +189,9 @@ def query_records(split: Any, which: str) -> tuple[list[ScanRecord], np.ndarray]
     return recs, np.array(flags, dtype=bool)
 
 
-def build_index(method: Retriever, dataset: Any, split: Any) -> tuple[Any, ProblemLog]:
+def build_index(
+    method: Retriever, dataset: Dataset, split: Split
+) -> tuple[SearchIndex, ProblemLog]:
     """Encode the database scans of the evaluated maps and index them per map."""
     db = [r for m in split.eval_maps() for r in split.database(m)]
     emb, problems = method.encode(dataset, db, "database")
@@ -173,9 +206,10 @@ def build_index(method: Retriever, dataset: Any, split: Any) -> tuple[Any, Probl
 
 
 def embed_queries(
-    method: Retriever, dataset: Any, split: Any, which: str, matched_only: bool = False
+    method: Retriever, dataset: Dataset, split: Split, which: str, matched_only: bool = False
 ) -> tuple[list[ScanRecord], np.ndarray, np.ndarray, ProblemLog]:
-    """Encodings of one query set (the loadable scans), their records and matched flags, the problems."""
+    """Encodings of one query set (the loadable scans), their records and matched flags, the
+    problems."""
     recs, flags = query_records(split, which)
     if matched_only:
         recs, flags = [r for r, f in zip(recs, flags) if f], flags[flags]
@@ -186,10 +220,10 @@ def embed_queries(
 
 
 def quick_recall(
-    model: Any,
-    dataset: Any,
-    split: Any,
-    cfg_eval: Any = None,
+    model: PlaceModel,
+    dataset: Dataset,
+    split: Split,
+    cfg_eval: EvalSource = None,
     *,
     embed: EmbedSettings | None = None,
     radii: Sequence[float] = (18.0, 2.0),
@@ -218,8 +252,9 @@ def quick_recall(
     return out
 
 
-def embed_settings(embed: EmbedSettings | None, cfg_eval: Any) -> EmbedSettings:
-    """``embed``, else the defaults; a whole Config gives its own, an EvalConfig its seed and batch size."""
+def embed_settings(embed: EmbedSettings | None, cfg_eval: EvalSource) -> EmbedSettings:
+    """``embed``, else the defaults; a whole Config gives its own, an EvalConfig its seed and batch
+    size."""
     if embed is None and hasattr(cfg_eval, "augment"):
         return EmbedSettings.from_config(cfg_eval)
     embed = EmbedSettings() if embed is None else EmbedSettings(**asdict(embed))

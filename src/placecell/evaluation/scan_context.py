@@ -1,13 +1,14 @@
-"""Scan Context through the learned models' retrieval and metrics path: the same files, comparable numbers.
+"""Scan Context through the learned models' retrieval and metrics path: the same files, comparable
+numbers.
 
-:func:`evaluate_scan_context` describes every database and query scan (whole scans, no
-decimation: the descriptor's max-height bins are what the method is), indexes each map's
-database in its own :class:`~placecell.baselines.scan_context.ScanContextDatabase` (ring-key
-candidates, then column-shift re-ranking) and hands both to
-:func:`placecell.evaluation.evaluate.evaluate_with`, which writes ``metrics.json`` / ``metrics.md`` /
-``retrievals.csv`` / ``plots/`` exactly as for a model. Scores are ``1 − distance`` (higher is
-more similar), so F1max thresholds work as for embeddings. A query needs more candidates than
-``candidates`` when K is larger (Recall@1 %): the ring-key stage then returns K rows to re-rank.
+:func:`evaluate_scan_context` describes every database and query scan (whole scans, no decimation:
+the descriptor's max-height bins are what the method is), indexes each map's database in its own
+:class:`~placecell.baselines.scan_context.ScanContextDatabase` (ring-key candidates, then
+column-shift re-ranking) and hands both to :func:`placecell.evaluation.evaluate.evaluate_with`,
+which writes ``metrics.json`` / ``metrics.md`` / ``retrievals.csv`` / ``plots/`` exactly as for a
+model. Scores are ``1 − distance`` (higher is more similar), so F1max thresholds work as for
+embeddings. A query needs more candidates than ``candidates`` when K is larger (Recall@1 %): the
+ring-key stage then returns K rows to re-rank.
 
 Example::
 
@@ -30,10 +31,12 @@ from typing import Any
 import numpy as np
 
 from placecell.baselines.scan_context import ScanContext, ScanContextDatabase
-from placecell.data.base import ProblemLog, ScanRecord
+from placecell.data.base import Dataset, ProblemLog, ScanRecord
 from placecell.evaluation.embed import map_scans
 from placecell.evaluation.evaluate import evaluate_with
-from placecell.evaluation.index import IndexMeta
+from placecell.evaluation.index_meta import IndexMeta
+from placecell.evaluation.retrieval import EvalSource
+from placecell.places.protocols import Split
 
 
 def scan_context_params(sc: ScanContext) -> dict[str, Any]:
@@ -49,7 +52,8 @@ def scan_context_params(sc: ScanContext) -> dict[str, Any]:
 
 
 class ScanContextIndex:
-    """Per-map Scan Context databases with :class:`~placecell.evaluation.index.PlaceIndex`'s search interface."""
+    """Per-map Scan Context databases with :class:`~placecell.evaluation.index.PlaceIndex`'s search
+    interface."""
 
     def __init__(
         self,
@@ -86,7 +90,8 @@ class ScanContextIndex:
         return self._rows[map_name]
 
     def search(self, map_name: str, descs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Top-``k`` of each (rings, sectors) query among one map: scores (Q, k) (NaN pads), global rows (-1 pads)."""
+        """Top-``k`` of each (rings, sectors) query among one map: scores (Q, k) (NaN pads), global
+        rows (-1 pads)."""
         res = self._dbs[map_name].search_many(descs, k)
         n = len(descs)
         scores, rows = np.full((n, k), np.nan, np.float32), np.full((n, k), -1, np.int64)
@@ -115,7 +120,7 @@ class ScanContextRetriever:
     workers: int = 0
 
     def encode(
-        self, dataset: Any, records: Sequence[ScanRecord], description: str
+        self, dataset: Dataset, records: Sequence[ScanRecord], description: str
     ) -> tuple[np.ndarray, ProblemLog]:
         descs, problems = map_scans(
             dataset,
@@ -129,7 +134,7 @@ class ScanContextRetriever:
         return (descs if descs is not None else np.zeros((0, *self.sc.shape), np.float32)), problems
 
     def index(
-        self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Any
+        self, encodings: np.ndarray, records: Sequence[ScanRecord], split: Split
     ) -> ScanContextIndex:
         return ScanContextIndex(encodings, records, split.classes, self.sc, split.protocol)
 
@@ -138,9 +143,9 @@ class ScanContextRetriever:
 
 
 def evaluate_scan_context(
-    dataset: Any,
-    split: Any,
-    cfg_eval: Any,
+    dataset: Dataset,
+    split: Split,
+    cfg_eval: EvalSource,
     out_dir: Path | str,
     *,
     sc: ScanContext | None = None,
@@ -148,10 +153,12 @@ def evaluate_scan_context(
     batch_size: int = 64,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate Scan Context on ``split`` like :func:`placecell.evaluation.evaluate.evaluate` a model; returns metrics.json's content.
+    """Evaluate Scan Context on ``split`` like :func:`placecell.evaluation.evaluate.evaluate` a
+    model; returns metrics.json's content.
 
     ``cfg_eval``: an :class:`~placecell.config.EvalConfig`, a whole Config, or None (radii, ks,
-    distance, percent_of as for models). ``sc`` defaults to the paper's 20 × 60, 80 m, 10 candidates.
+    distance, percent_of as for models). ``sc`` defaults to the paper's 20 × 60, 80 m, 10
+    candidates.
     """
     method = ScanContextRetriever(sc if sc is not None else ScanContext(), batch_size, workers)
     return evaluate_with(method, dataset, split, cfg_eval, out_dir, extra=extra)

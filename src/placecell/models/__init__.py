@@ -1,5 +1,5 @@
-"""Models: PointNet++ or range-image encoder,
-decoders and the place model built from a :class:`ModelConfig`.
+"""Models: PointNet++ or range-image encoder, decoders and the place model built from a
+:class:`ModelConfig`.
 
 Example::
 
@@ -8,7 +8,8 @@ Example::
     >>> emb, logits = model(torch.randn(2, 600, 5) * 10)
     >>> emb.shape, logits.shape
     (torch.Size([2, 256]), torch.Size([2, 10]))
-    >>> build_model(ModelConfig(preset="lite"), num_classes=None).head is None   # metric learning: no decoder
+    >>> # metric learning: no decoder
+    >>> build_model(ModelConfig(preset="lite"), num_classes=None).head is None
     True
 """
 

@@ -82,8 +82,8 @@ def farthest_point_sample(xyz: Tensor, count: int) -> Tensor:
 
 @torch.no_grad()
 def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int) -> Tensor:
-    """Indices (B, S, k) of the first ``k`` points
-    (in index order) within ``radius`` of each centre.
+    """Indices (B, S, k) of the first ``k`` points (in index order) within ``radius`` of each
+    centre.
 
     Steps, in blocks of centres so memory stays under :data:`MAX_BLOCK` distances:
 

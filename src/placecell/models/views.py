@@ -93,8 +93,8 @@ class RangeImageView:
 
 
 def make_view(model: ModelConfig | None, augment: AugmentConfig) -> ScanView:
-    """The view for ``model.encoder`` (points when ``model`` is None: a hand-assembled point
-    model)."""
+    """The view for ``model.encoder``
+    (points when ``model`` is None: a hand-assembled point model)."""
     if model is not None and model.encoder == "range_image":
         return RangeImageView(augment, model.range_image)
     return PointView(augment)

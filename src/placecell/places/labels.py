@@ -180,7 +180,7 @@ class ClassSpace:
         """Classes within ``r`` cells (Chebyshev) of each class on the same map, itself excluded.
 
         Shape (C, (2r+1)² - 1) int64; each row lists the neighbour ids in ascending order, then
-        -1 padding. The masked cross-entropy gives these classes logit -∞ (SPEC §6).
+        -1 padding. The masked cross-entropy gives these classes logit -∞.
         """
         if r < 0:
             raise ValueError(f"neighbour radius must be >= 0, got {r}")

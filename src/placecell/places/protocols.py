@@ -1,4 +1,4 @@
-"""Protocols: which scans train, which form the database, which are queries (SPEC §4).
+"""Protocols: which scans train, which form the database, which are queries.
 
 * ``paper`` — per map, trainval keyframes in time order: the first ⌊0.9·N⌋ train (the paper's
   Table 1 counts); ``split_unit="scene"`` keeps whole scenes (the leakage-free variant). Test

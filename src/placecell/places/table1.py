@@ -14,8 +14,10 @@ Example::
     >>> from placecell.places.protocols import make_split
     >>> class Toy:  # any object with .records, .problems and .load works as a dataset
     ...     name, root, problems = "toy", Path("."), ProblemLog()
-    ...     records = [ScanRecord(f"t{i}", "town", "s0", i, float(i % 5), 0.0, 0.0, Path(f"{i}.bin"))
-    ...                for i in range(20)]
+    ...     records = [
+    ...         ScanRecord(f"t{i}", "town", "s0", i, float(i % 5), 0.0, 0.0, Path(f"{i}.bin"))
+    ...         for i in range(20)
+    ...     ]
     >>> s = compute_stats(Toy(), make_split(Toy.records))
     >>> s["classes_total"], s["maps"]["town"]["n_train"], s["maps"]["town"]["n_val_matched"]
     (5, 18, 2)

@@ -238,7 +238,7 @@ def _timing(path: _Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Knots (time, arclength, speed) of the drive: forward/backward passes of the speed profile."""
     v = path.vmax.copy()
     v[0] = 0.0
-    stop_at = {i: d for i, d in path.stops}
+    stop_at = dict(path.stops)
     for i in stop_at:
         v[i] = 0.0
     # v_i^2 <= v_j^2 + 2 a (i - j) ds for every j before i (accelerating) and after i (braking):
@@ -419,4 +419,4 @@ def _test_logs(n_logs: int, n_test: int, rng: np.random.Generator) -> set[int]:
     inner = np.arange(1, n_logs - 1)
     if n_test > len(inner):
         raise ValueError(f"{n_test} test logs need at least {n_test + 2} logs, got {n_logs}")
-    return set(int(i) for i in rng.choice(inner, size=n_test, replace=False))
+    return {int(i) for i in rng.choice(inner, size=n_test, replace=False)}

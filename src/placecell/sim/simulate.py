@@ -241,15 +241,18 @@ def _tables(
 
 def _readme(prof: Profile, seed: int, sweeps: bool, counts: dict) -> str:
     rows = "\n".join(f"| {m} | {c['trainval']} | {c['test']} |" for m, c in sorted(counts.items()))
+    sweeps_on = "on" if sweeps else "off"
+    sweeps_flag = " --sweeps" if sweeps else ""
+    sweeps_dir = ", `sweeps/LIDAR_TOP/`" if sweeps else ""
     return f"""# SIMULATED nuScenes-format LiDAR world
 
 This dataroot was **simulated** by `placecell simulate` (placecell {__version__}); it holds no
-real sensor data. Profile `{prof.name}` ({prof.description}), seed {seed}, sweeps {"on" if sweeps else "off"}.
-Rewrite it with `placecell simulate --profile {prof.name} --seed {seed} --out <DIR>{" --sweeps" if sweeps else ""}`.
+real sensor data. Profile `{prof.name}` ({prof.description}), seed {seed}, sweeps {sweeps_on}.
+Rewrite it with `placecell simulate --profile {prof.name} --seed {seed} --out <DIR>{sweeps_flag}`.
 
 Layout as nuScenes v1.0: `v1.0-trainval/` and `v1.0-test/` (13 JSON tables each), `maps/` (semantic
 prior PNGs, 0.1 m per pixel), `samples/LIDAR_TOP/*.pcd.bin` (float32 x, y, z, intensity, ring in
-the LIDAR_TOP frame){", `sweeps/LIDAR_TOP/`" if sweeps else ""}. `log.vehicle` is "simulated (placecell)".
+the LIDAR_TOP frame){sweeps_dir}. `log.vehicle` is "simulated (placecell)".
 The LiDAR is a simulated Velodyne HDL-32E ({prof.n_azimuth} azimuth steps) ray cast with Embree.
 
 | map | trainval keyframes | test keyframes |

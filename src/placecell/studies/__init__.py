@@ -4,9 +4,9 @@
   study folder, evaluate its ``last.pt`` once, read its numbers back;
 * :mod:`placecell.studies.sweep` — the paper's appendix sweep (embedding × decimation ×
   normalisation × seeds) and its table;
-* :mod:`placecell.studies.quality` — one run's Recall table at every radius, for BENCHMARKS.md;
-* :mod:`placecell.studies.compare` (+ ``compare_measure``, ``compare_report``) — encoder × objective ×
-  seed against Scan Context: Recall, time to 95 %, seed spread, latency, radius curves;
+* :mod:`placecell.studies.quality` — one run's Recall table at every radius, for the docs;
+* :mod:`placecell.studies.compare` (+ ``compare_measure``, ``compare_report``) — encoder ×
+  objective × seed against Scan Context: Recall, time to 95 %, seed spread, latency, radius curves;
 * :mod:`placecell.studies.holdout` (+ ``holdout_report``) — hold one map out, the all-maps model and
   the ensembles of :mod:`placecell.evaluation.ensemble`;
 * :mod:`placecell.studies.cells` — cell size h × neighbour-mask radius r;

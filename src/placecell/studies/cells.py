@@ -1,4 +1,5 @@
-"""The cell-size study: the classification objective trained with grid cell size h and neighbour-mask radius r.
+"""The cell-size study: the classification objective trained with grid cell size h and
+neighbour-mask radius r.
 
 The paper fixes h = 1 m and masks the 8 neighbouring cells (r = 1) and leaves the choice open
 ("the effect of the choice of the cell size … was not studied"); CosPlace uses 10 m cells. Each
@@ -19,7 +20,9 @@ Every number is recomputed from each run's ``eval-last/retrievals.csv``.
 Example::
 
     points = plan([0.5, 1, 2, 5, 10], [0, 1, 2], grid="cross", centre=(1.0, 1))   # 7 runs
-    result = run_cells("configs/lite.yaml", "worlds/small", points, Path("runs/cells"), ["train.epochs=1"])
+    result = run_cells(
+        "lite", "worlds/small", points, Path("runs/cells"), ["train.epochs=1"]
+    )
     columns, rows = table(result)
 """
 
@@ -38,25 +41,19 @@ from placecell import __version__
 from placecell.config import Config
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation import metrics as M
-from placecell.runs import atomic_write_json, atomic_write_text
+from placecell.evaluation.retrievals_csv import read_csv
+from placecell.evaluation.schema import RECALL_1, read_evaluation, recall_key
 from placecell.studies import provenance
+from placecell.studies.cells_report import write_cells
 from placecell.studies.runner import EVAL_FOLDER, read_json
 from placecell.studies.sweep import point_configs, point_entry, run_grid
-from placecell.tables import duration, fmt, map_order, markdown_table
+from placecell.tables import map_order
 
 RADII = (2.0, 18.0)  # the paper's proposal and its (LCPR's) radius
 GRIDS = ("cross", "full")
 HINT = (
     "use --cell-sizes and --radii (the cross grid's centre is the config's data.cell_size and "
     "loss.neighbour_radius) and --dataroot instead"
-)
-CAPTION = (
-    "R@1 / R@1 %: exact-pose distance from the query to the retrieved database scan; at radius R the "
-    "{qset} queries scored are those with a database scan (exact pose) within R — the same queries for "
-    "every h and r, as the database (the training scans) does not depend on h; R@1 % takes K = 1 % of the "
-    "map's database. paper R@1: the paper's rule — distance from the retrieved scan's cell centre "
-    "(up to h/√2 away, 7.1 m at h = 10 m) over the matched queries at that h (cell among the training "
-    "cells), a set that grows with h. r is in cells: r = 1 masks the 8 neighbours, (2r+1)·h metres across."
 )
 
 
@@ -82,8 +79,9 @@ def plan(
     grid: str = "cross",
     centre: tuple[float, int] = (1.0, 1),
 ) -> list[CellPoint]:
-    """The study's points sorted by (h, r): ``full`` = every pair; ``cross`` = every h at the centre's r
-    plus every r at the centre's h (the paper's h = 1 m, r = 1: 7 runs for 5 sizes and 3 radii)."""
+    """The study's points sorted by (h, r): ``full`` = every pair; ``cross`` = every h at the
+    centre's r plus every r at the centre's h (the paper's h = 1 m, r = 1: 7 runs for 5 sizes and 3
+    radii)."""
     if grid not in GRIDS:
         raise ConfigError(
             "--grid", f"expected one of {', '.join(GRIDS)}, got {grid!r}", "e.g. --grid cross"
@@ -98,7 +96,8 @@ def plan(
 
 
 def parse_floats(text: str, option: str) -> list[float]:
-    """``"0.5,1,2"`` → ``[0.5, 1.0, 2.0]`` (positive numbers); anything else is a ConfigError naming the option."""
+    """``"0.5,1,2"`` → ``[0.5, 1.0, 2.0]`` (positive numbers); anything else is a ConfigError naming
+    the option."""
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
@@ -125,7 +124,8 @@ def check_radii(cfg: Config, source: str) -> None:
 
 
 def census(cfg: Config, cell_sizes: Sequence[float], query_set: str = "val") -> dict[str, Any]:
-    """Per cell size (key ``f"{h:g}"``): classes, training scans, queries and matched queries per map and in all."""
+    """Per cell size (key ``f"{h:g}"``): classes, training scans, queries and matched queries per
+    map and in all."""
     from placecell.data import open_dataset
     from placecell.places.protocols import make_split
 
@@ -154,9 +154,10 @@ def census(cfg: Config, cell_sizes: Sequence[float], query_set: str = "val") -> 
 
 
 def score_run(csv_path: Path, query_set: str, radii: Sequence[float] = RADII) -> dict[str, Any]:
-    """Both scorings of one run from its retrievals.csv (see the module docstring), per map and mean."""
+    """Both scorings of one run from its retrievals.csv (see the module docstring), per map and
+    mean."""
     try:
-        ret, meta = M.read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
+        ret, meta = read_csv(csv_path.read_text(encoding="utf-8"), str(csv_path))
     except (OSError, ValueError) as exc:
         raise DataError(
             csv_path,
@@ -180,13 +181,14 @@ def score_run(csv_path: Path, query_set: str, radii: Sequence[float] = RADII) ->
         rk = M.radius_key(r)
         eligible = sub.positives("pose")[:, list(sub.radii).index(r)] > 0
         pose = M.summarize(replace(sub, matched=eligible), n_cls, "pose", (1,))["sets"][query_set]
-        out["pose"][rk] = _pick(pose, rk, ("recall@1", "recall@1%db"))
-        out["cell"][rk] = _pick(cell, rk, ("recall@1",))
+        out["pose"][rk] = _pick(pose, rk, (RECALL_1, recall_key("1%db")))
+        out["cell"][rk] = _pick(cell, rk, (RECALL_1,))
     return out
 
 
 def _pick(s: dict[str, Any], rk: str, keys: Sequence[str]) -> dict[str, Any]:
-    """``{"n_queries": {map, "mean"}, key: {map, "mean"}}`` from one set of :func:`metrics.summarize`."""
+    """``{"n_queries": {map, "mean"}, key: {map, "mean"}}`` from one set of
+    :func:`metrics.summarize`."""
     rows = {**s["maps"], "mean": s["mean"]}
     got = {"n_queries": {m: mm["n_queries"] for m, mm in rows.items()}}
     for key in keys:
@@ -209,7 +211,8 @@ def run_cells(
     grid: str = "cross",
     command: str | None = None,
 ) -> dict[str, Any]:
-    """Train and evaluate every point not done yet; returns (and writes) cells.json's content, cells.md, cells.png."""
+    """Train and evaluate every point not done yet; returns (and writes) cells.json's content,
+    cells.md, cells.png."""
     out = Path(out)
     if not points:
         raise ConfigError(
@@ -247,7 +250,8 @@ def collect(
     actions: dict[str, str] | None = None,
     errors: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """The study's result from the files in ``out``: per point its training numbers and both scorings."""
+    """The study's result from the files in ``out``: per point its training numbers and both
+    scorings."""
     entries = []
     for p in points:
         state, run = point_entry(
@@ -263,7 +267,7 @@ def collect(
         if run is not None:
             entry["train_s"] = train_seconds(run.metrics_json, entry.get("training") or {})
             ev_path = run.root / EVAL_FOLDER / "metrics.json"
-            ev = read_json(ev_path)
+            ev = read_evaluation(ev_path)
             entry.update(
                 eval_file=str(ev_path),
                 retrievals_file=str(run.root / EVAL_FOLDER / "retrievals.csv"),
@@ -290,158 +294,3 @@ def train_seconds(metrics_json: Path, training: dict[str, Any]) -> float | None:
     included), else the sum of its epochs' times."""
     got = read_json(metrics_json).get("train_seconds")
     return float(got) if got is not None else training.get("train_s")
-
-
-# the table --------------------------------------------------------------------------------------
-METRIC_ROWS = (
-    ("pose", "2", "recall@1", "R@1 2 m"),
-    ("pose", "18", "recall@1", "R@1 18 m"),
-    ("pose", "18", "recall@1%db", "R@1 % 18 m"),
-    ("cell", "2", "recall@1", "paper R@1 2 m"),
-    ("cell", "18", "recall@1", "paper R@1 18 m"),
-)
-
-
-def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
-    """Per (h, r) a row group: the metrics of METRIC_ROWS per map and their mean, plus the run's size and cost."""
-    maps = result["maps"]
-    columns = [
-        "h (m)",
-        "r",
-        "classes",
-        "scans/class",
-        "matched queries",
-        "train time",
-        "metric",
-        *maps,
-        "mean",
-        "status",
-    ]
-    rows: list[list[Any]] = []
-    for e in result["entries"]:
-        c = e["census"]["all"]
-        matched = f"{c['matched']} of {c['queries']}"
-        status = e["status"] if e["status"] != "failed" else f"failed: {e.get('error', '')}"[:80]
-        head = [
-            f"{e['cell_size']:g}",
-            e["radius"],
-            c["classes"],
-            f"{c['train_scans'] / max(c['classes'], 1):.2f}",
-            matched,
-            duration(e.get("train_s")),
-        ]
-        for j, (view, rk, key, label) in enumerate(METRIC_ROWS):
-            values = [(e.get(view, {}).get(rk, {}).get(key) or {}).get(m) for m in [*maps, "mean"]]
-            rows.append(
-                [*(head if j == 0 else [""] * len(head)), label, *values, status if j == 0 else ""]
-            )
-    return columns, rows
-
-
-def scored_queries(result: dict[str, Any]) -> dict[str, dict[str, int]]:
-    """Per radius key, the pose-scored queries per map (the same in every done run; from the first)."""
-    done = next((e for e in result["entries"] if e["status"] == "done"), None)
-    return {rk: done["pose"][rk]["n_queries"] for rk in done["pose"]} if done else {}
-
-
-def render_markdown(result: dict[str, Any]) -> str:
-    """cells.md: provenance lines, what each column means, then the table (pipes escaped)."""
-    columns, rows = table(result)
-    done = sum(e["status"] == "done" for e in result["entries"])
-    counts = "; ".join(
-        f"{rk} m: "
-        + ", ".join(f"{m} {q[m]}" for m in result["maps"] if m in q)
-        + f", all {q['mean']}"
-        for rk, q in scored_queries(result).items()
-    )
-    lines = [
-        "# placecell cell-size study (grid cell size h × neighbour-mask radius r)",
-        "",
-        f"- command: `{result['command']}`",
-        f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
-        f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}; grid {result['grid']}",
-        f"- {done} of {len(result['entries'])} configurations done; each model scored on its last.pt, "
-        f"{result['query_set']} queries",
-        f"- {CAPTION.format(qset=result['query_set'])}",
-        f"- queries scored by the R@1 / R@1 % rows: {counts or '–'} (mean = over the maps with queries)",
-        "- classes, scans/class and matched queries: the split at that h (all maps); train time: the training "
-        "loop's wall time (no validation, no checkpoints)",
-        f"- machine: {provenance.describe(result['machine'])}",
-        f"- numbers recomputed from each run's `eval-last/retrievals.csv`; updated {result['updated']}",
-        "",
-        *markdown_table(columns, rows, align=_align, cell=_cell),
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def _align(column: str) -> str:
-    return "l" if column in ("matched queries", "metric", "status") else "r"
-
-
-def _cell(v: Any) -> str:
-    return fmt(v, missing="", thousands=False)
-
-
-def plot(result: dict[str, Any], path: Path) -> Path:
-    """cells.png: mean Recall@1 at 2 m and 18 m against h (log axis), one line per r; dotted: the paper's rule."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from placecell.evaluation.plots import save_figure
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110, sharey=True)
-    done = [e for e in result["entries"] if e["status"] == "done"]
-    nan = lambda v: np.nan if v is None else v  # noqa: E731 - a run with no scored query
-    for ax, rk in zip(axes, ("2", "18")):
-        for i, r in enumerate(sorted({e["radius"] for e in done})):
-            pts = sorted(
-                (
-                    e["cell_size"],
-                    e["pose"][rk]["recall@1"]["mean"],
-                    e["cell"][rk]["recall@1"]["mean"],
-                )
-                for e in done
-                if e["radius"] == r
-            )
-            hs = [p[0] for p in pts]
-            ax.plot(
-                hs,
-                [nan(p[1]) for p in pts],
-                marker="o",
-                color=f"C{i}",
-                label=f"r = {r} (exact pose)",
-            )
-            ax.plot(
-                hs,
-                [nan(p[2]) for p in pts],
-                marker="x",
-                linestyle=":",
-                color=f"C{i}",
-                label=f"r = {r} (paper: cell centre)",
-            )
-        ax.set_xscale("log")
-        sizes = sorted({e["cell_size"] for e in done})
-        ax.set_xticks(sizes, [f"{h:g}" for h in sizes])
-        ax.minorticks_off()
-        ax.set_xlabel("cell size h (m)")
-        ax.set_title(f"Recall@1 within {rk} m, mean over maps")
-        ax.set_ylim(0, 1.02)
-        ax.grid(True, alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc="best")
-        else:
-            ax.text(
-                0.5, 0.5, "no finished runs yet", ha="center", va="center", transform=ax.transAxes
-            )
-    axes[0].set_ylabel("Recall@1")
-    fig.tight_layout()
-    return save_figure(plt, fig, path)
-
-
-def write_cells(result: dict[str, Any], out: Path) -> None:
-    """cells.json, cells.md and cells.png, each atomically."""
-    plot(result, out / "cells.png")
-    atomic_write_text(out / "cells.md", render_markdown(result))
-    atomic_write_json(out / "cells.json", result)

@@ -1,10 +1,11 @@
-"""``placecell bench compare``: classification against contrastive on each encoder, and Scan Context, on the same queries.
+"""``placecell bench compare``: classification against contrastive on each encoder, and Scan
+Context, on the same queries.
 
 For each encoder × objective × seed one run in the study folder
 (``<out>/pointnet2-classification-seed0-<timestamp>/``), built from one base config so that the
 two objectives of an encoder differ in ``train.objective`` alone (the ``contrastive`` section is
 set in both; the classification run does not use it). Range images take whole sweeps
-(``augment.decimation=1``, as ``configs/lite-range-image.yaml``). Each run:
+(``augment.decimation=1``, as the ``lite-range-image`` preset). Each run:
 
 1. a short pilot (``train.max_steps`` = a few steps) measures its steps per epoch and speed, from
    which ``train.snapshot_every`` is chosen for about ``snapshots`` snapshots over the training
@@ -22,7 +23,7 @@ with the same ``--out`` does only what is missing.
 Example::
 
     points = plan(["pointnet2"], ["classification", "contrastive"], seeds=[0, 1, 2])
-    result = run_compare("configs/lite.yaml", "worlds/small", points, Path("runs/compare"),
+    result = run_compare("lite", "worlds/small", points, Path("runs/compare"),
                          budget_minutes=3, snapshots=4)
 """
 
@@ -41,13 +42,8 @@ from placecell.errors import ConfigError, DataError, PlacecellError
 from placecell.runs import RunDir, atomic_write_json
 from placecell.studies import provenance
 from placecell.studies.compare_collect import SCAN_CONTEXT, collect
-from placecell.studies.compare_measure import (
-    LATENCY_FILE,
-    evaluate_snapshots,
-    model_latency,
-    read_snapshots,
-    scan_context_latency,
-)
+from placecell.studies.compare_latency import model_latency, scan_context_latency
+from placecell.studies.compare_measure import LATENCY_FILE, evaluate_snapshots, read_snapshots
 from placecell.studies.compare_report import write_compare
 from placecell.studies.runner import (
     EVAL_FOLDER,
@@ -60,7 +56,8 @@ from placecell.studies.runner import (
 
 ENCODERS = tuple(get_args(ModelConfig.model_fields["encoder"].annotation))
 OBJECTIVES = tuple(get_args(TrainConfig.model_fields["objective"].annotation))
-# what an encoder needs besides its name: a range image projects the whole sweep (configs/lite-range-image.yaml)
+# what an encoder needs besides its name: a range image projects the whole sweep
+# (the lite-range-image preset)
 ENCODER_OVERRIDES = {"pointnet2": [], "range_image": ["augment.decimation=1"]}
 PLAN_FILE = "compare-plan.json"
 PILOT_STEPS = 20
@@ -69,7 +66,8 @@ CURVE_RADII = (2.0, 9.0, 18.0)
 
 @dataclass(frozen=True)
 class ComparePoint:
-    """One trained configuration; ``name`` is its run folder's prefix, ``method`` its row in the table."""
+    """One trained configuration; ``name`` is its run folder's prefix, ``method`` its row in the
+    table."""
 
     encoder: str
     objective: str
@@ -103,7 +101,8 @@ SET_KEYS = (
 
 
 def parse_names(text: str, allowed: Sequence[str], option: str) -> list[str]:
-    """``"pointnet2,range_image"`` → the list, each checked against ``allowed`` (a ConfigError names the option)."""
+    """``"pointnet2,range_image"`` → the list, each checked against ``allowed`` (a ConfigError names
+    the option)."""
     names = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
     bad = [n for n in names if n not in allowed]
     if not names or bad:
@@ -118,7 +117,8 @@ def parse_names(text: str, allowed: Sequence[str], option: str) -> list[str]:
 def plan(
     encoders: Sequence[str], objectives: Sequence[str], seeds: Sequence[int]
 ) -> list[ComparePoint]:
-    """Every run, seed outermost: a killed compare has a whole comparison on its first seed early."""
+    """Every run, seed outermost: a killed compare has a whole comparison on its first seed
+    early."""
     return list(
         dict.fromkeys(ComparePoint(e, o, s) for s in seeds for e in encoders for o in objectives)
     )
@@ -132,14 +132,15 @@ def point_configs(
     overrides: Sequence[str] = (),
     budget_minutes: float | None = None,
 ) -> list[Config]:
-    """Every run's config, all checked before training; the contrastive section comes from ``contrastive_config``."""
+    """Every run's config, all checked before training; the contrastive section comes from
+    ``contrastive_config``."""
     for item in overrides:
         if item.partition("=")[0].strip() in SET_KEYS:
             raise ConfigError(
                 f"override {item!r}",
                 "bench compare sets this key itself",
-                "use --dataroot/--world, --encoders, --objectives, --seeds (train.seed in the config "
-                "is the first seed), --budget-minutes and --snapshots instead",
+                "use --dataroot/--world, --encoders, --objectives, --seeds (train.seed in the "
+                "config is the first seed), --budget-minutes and --snapshots instead",
             )
     section = (
         load_config(contrastive_config).contrastive if contrastive_config is not None else None
@@ -156,7 +157,8 @@ def point_configs(
 
 
 def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
-    """Steps between snapshots for about ``snapshots`` of them, from the pilot's steps per epoch and speed.
+    """Steps between snapshots for about ``snapshots`` of them, from the pilot's steps per epoch and
+    speed.
 
     The planned steps are the schedule's (epochs × steps per epoch, or train.max_steps), fewer when
     the budget (train.max_minutes at the pilot's steps per second) ends training earlier. The
@@ -194,7 +196,8 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
 
 
 def ensure_point(cfg: Config, out: Path, name: str, snapshots: int) -> StudyRun:
-    """Pilot (when the configuration has no run yet), choose the snapshot interval, then train to the end and evaluate."""
+    """Pilot (when the configuration has no run yet), choose the snapshot interval, then train to
+    the end and evaluate."""
     from placecell.training.loop import train
 
     folders = run_folders(out, name)
@@ -219,7 +222,8 @@ def ensure_point(cfg: Config, out: Path, name: str, snapshots: int) -> StudyRun:
 
 
 def ensure_scan_context(cfg: Config, out: Path, *, latency_queries: int) -> Path:
-    """Scan Context on the base config's split and eval settings in ``<out>/scan-context/`` (once), with its latency."""
+    """Scan Context on the base config's split and eval settings in ``<out>/scan-context/`` (once),
+    with its latency."""
     from placecell.data import open_dataset
     from placecell.evaluation.scan_context import evaluate_scan_context
     from placecell.places.protocols import make_split

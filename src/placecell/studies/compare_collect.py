@@ -24,7 +24,16 @@ from typing import Any
 import numpy as np
 
 from placecell import __version__
-from placecell.evaluation.markdown import PERCENT_KEY
+from placecell.evaluation.schema import (
+    F1MAX,
+    PERCENT_KEYS,
+    RECALL_1,
+    groups,
+    pr_key,
+    query_set,
+    read_evaluation,
+    recall_key,
+)
 from placecell.runs import RunDir, json_safe
 from placecell.studies.compare_measure import (
     LATENCY_FILE,
@@ -37,7 +46,6 @@ from placecell.studies.compare_measure import (
 from placecell.studies.runner import (
     EVAL_FOLDER,
     evaluated,
-    read_json,
     run_folders,
     training_numbers,
 )
@@ -51,14 +59,20 @@ CURVE_RADII = tuple(float(r) for r in np.arange(1.0, 25.01, 0.5))
 FRACTION, FRACTION_RADIUS = 0.95, "18"
 PR_RADII = ("2", "18")
 PR_MEANS, PR_SUMS = (
-    ("pr_f1max", "pr_precision", "pr_recall"),
-    ("pr_accepted", "pr_true_positives", "pr_unmatched_accepted", "pr_positives"),
+    (F1MAX, pr_key("precision"), pr_key("recall")),
+    (
+        pr_key("accepted"),
+        pr_key("true_positives"),
+        pr_key("unmatched_accepted"),
+        pr_key("positives"),
+    ),
 )
 ENCODER_LABEL = {"pointnet2": "PointNet++", "range_image": "range image", None: "—"}
 
 
 def stats(values: Iterable[float | None]) -> dict[str, Any]:
-    """Mean, sample standard deviation (None for one value), min, max and count of the non-missing values."""
+    """Mean, sample standard deviation (None for one value), min, max and count of the non-missing
+    values."""
     v = np.array([x for x in values if x is not None], dtype=np.float64)
     if not len(v):
         return {"mean": None, "std": None, "min": None, "max": None, "n": 0}
@@ -72,7 +86,8 @@ def stats(values: Iterable[float | None]) -> dict[str, Any]:
 
 
 def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
-    """Per radius: F1max, precision and recall at it, mean over maps (MAR); the counts summed over maps."""
+    """Per radius: F1max, precision and recall at it, mean over maps (MAR); the counts summed over
+    maps."""
     out: dict[str, Any] = {"n_unmatched": sum(mm.get("n_unmatched") or 0 for mm in maps.values())}
     for rk in PR_RADII:
         rows = [mm["radii"][rk] for mm in maps.values() if rk in mm.get("radii", {})]
@@ -85,11 +100,12 @@ def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
 
 
 def eval_numbers(path: Path) -> dict[str, Any]:
-    """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every radius."""
-    ev = read_json(path)
-    s = ev["metrics"]["sets"].get(QUERY_SET, {"maps": {}, "mean": {}})
-    pk = PERCENT_KEY[ev.get("percent_of", "classes")]
-    rows = {**s["maps"], "mean": s["mean"]}
+    """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every
+    radius."""
+    ev = read_evaluation(path)
+    s = query_set(ev, QUERY_SET) or {"maps": {}, "mean": {}}
+    pk = PERCENT_KEYS[ev.get("percent_of", "classes")]
+    rows = groups(s)
     pick = lambda key: {
         name: {rk: row.get(key) for rk, row in mm.get("radii", {}).items()}  # noqa: E731
         for name, mm in rows.items()
@@ -99,9 +115,9 @@ def eval_numbers(path: Path) -> dict[str, Any]:
         "class_checksum": ev.get("class_checksum"),
         "percent_of": ev.get("percent_of"),
         "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
-        "recall@1": pick("recall@1"),
-        "recall@1%": pick(f"recall@{pk}"),
-        "f1max": pick("pr_f1max"),
+        RECALL_1: pick(RECALL_1),
+        "recall@1%": pick(recall_key(pk)),
+        "f1max": pick(F1MAX),
         "pr": _pr_numbers(s["maps"]),
     }
 
@@ -135,14 +151,14 @@ def run_entry(
             ev = run.root / EVAL_FOLDER
             curve = _curve(run.root)
             numbers = eval_numbers(ev / "metrics.json")
-            final = numbers["recall@1"]["mean"].get(FRACTION_RADIUS)
+            final = numbers[RECALL_1]["mean"].get(FRACTION_RADIUS)
             entry.update(
                 status="done",
                 **numbers,
                 curve=curve,
                 radius_curve=radius_curve(ev / "retrievals.csv", CURVE_RADII, QUERY_SET)["mean"],
                 time_to_95_s=time_to_fraction(
-                    [(p["train_seconds"], p["recall@1"].get(FRACTION_RADIUS)) for p in curve],
+                    [(p["train_seconds"], p[RECALL_1].get(FRACTION_RADIUS)) for p in curve],
                     final,
                     FRACTION,
                 ),
@@ -200,7 +216,7 @@ def method_entry(
 ) -> dict[str, Any]:
     """A method's summary over its done runs (seeds)."""
     done = [r for r in runs if r["status"] == "done"]
-    summary = {key: over_seeds(done, key) for key in ("recall@1", "recall@1%", "f1max")}
+    summary = {key: over_seeds(done, key) for key in (RECALL_1, "recall@1%", "f1max")}
     pr = {
         rk: {k: stats(r["pr"][rk][k] for r in done) for k in (*PR_MEANS, *PR_SUMS)}
         for rk in PR_RADII
@@ -238,7 +254,7 @@ def method_entry(
         "latency": latency,
         "radius_curve": {
             "radii": list(CURVE_RADII),
-            "recall@1": [stats(c[i] for c in curves)["mean"] for i in range(len(CURVE_RADII))],
+            RECALL_1: [stats(c[i] for c in curves)["mean"] for i in range(len(CURVE_RADII))],
         },
     }
 
@@ -251,9 +267,9 @@ def winners(
     for rk in radii:
         ranked = sorted(
             (
-                (m["recall@1"].get("mean", {}).get(rk, {}).get("mean"), m["method"])
+                (m[RECALL_1].get("mean", {}).get(rk, {}).get("mean"), m["method"])
                 for m in methods
-                if m["recall@1"].get("mean", {}).get(rk, {}).get("mean") is not None
+                if m[RECALL_1].get("mean", {}).get(rk, {}).get("mean") is not None
             ),
             reverse=True,
         )
@@ -273,13 +289,14 @@ def winners(
 def objective_duels(
     methods: list[dict[str, Any]], radii: Sequence[str] = RADIUS_TABLE
 ) -> dict[str, dict[str, Any]]:
-    """Per encoder with both objectives done: classification minus contrastive mean Recall@1 (MAR) per radius."""
+    """Per encoder with both objectives done: classification minus contrastive mean Recall@1 (MAR)
+    per radius."""
     by = {(m["encoder"], m["objective"]): m for m in methods}
     out: dict[str, dict[str, Any]] = {}
     for enc in dict.fromkeys(m["encoder"] for m in methods if m["encoder"]):
         cls, con = by.get((enc, "classification")), by.get((enc, "contrastive"))
         if cls and con:
-            get = lambda m, rk: m["recall@1"].get("mean", {}).get(rk, {}).get("mean")  # noqa: E731
+            get = lambda m, rk: m[RECALL_1].get("mean", {}).get(rk, {}).get("mean")  # noqa: E731
             out[enc] = {
                 rk: (get(cls, rk) - get(con, rk))
                 if get(cls, rk) is not None and get(con, rk) is not None
@@ -325,7 +342,7 @@ def collect(
         {
             n
             for r in done
-            for n, row in r["recall@1"].items()  # maps with val queries
+            for n, row in r[RECALL_1].items()  # maps with val queries
             if n != "mean" and any(v is not None for v in row.values())
         },
         key=map_order,

@@ -1,12 +1,13 @@
-"""What ``bench compare`` measures beyond a run's own evaluation: the learning curve, time to 95 %, latency, radius curve.
+"""What ``bench compare`` measures beyond a run's own evaluation: the learning curve, time to 95 %,
+latency, radius curve.
 
 * :func:`evaluate_snapshots` scores every training snapshot (``<run>/snapshots.jsonl``, written by
   ``train.snapshot_every``) on the val queries against the full database — the same embeddings and
-  retrieval as :func:`placecell.evaluation.evaluate.quick_recall` — and caches each result as
+  retrieval as :func:`placecell.evaluation.retrieval.quick_recall` — and caches each result as
   ``<run>/eval-snapshots/step-<N>.json``, skipped when it is newer than its checkpoint (the final
   snapshot, the model of ``last.pt``, is read from the run's full evaluation instead);
-* :func:`time_to_fraction` reads the curve: the training seconds of the first snapshot whose Recall@1
-  reaches a fraction of the final one;
+* :func:`time_to_fraction` reads the curve: the training seconds of the first snapshot whose
+  Recall@1 reaches a fraction of the final one;
 * :func:`measure_latency` times single queries through the real path (load the scan, its eval view,
   embed or describe it, search the map's index) on a few hundred val queries;
 * :func:`radius_curve` recomputes Recall@1 at any radius from an evaluation's ``retrievals.csv``;
@@ -15,24 +16,27 @@
 
 Example::
 
-    curve = evaluate_snapshots(run_dir, radii=(2.0, 9.0, 18.0))    # [{"step", "train_seconds", "recall@1": {...}}]
+    # curve: [{"step", "train_seconds", "recall@1": {...}}]
+    curve = evaluate_snapshots(run_dir, radii=(2.0, 9.0, 18.0))
     t95 = time_to_fraction([(p["train_seconds"], p["recall@1"]["18"]) for p in curve], final=0.8)
 """
 
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from placecell.console import track, warn
-from placecell.errors import DataError, PlacecellError, ScanError
+from placecell.console import track
+from placecell.errors import DataError
 from placecell.evaluation import metrics as M
+from placecell.evaluation import schema
+from placecell.evaluation.retrievals_csv import read_csv
+from placecell.evaluation.schema import RECALL_1, query_set, radius_key, read_evaluation
 from placecell.runs import atomic_write_json
 
 SNAPSHOT_EVALS = "eval-snapshots"
@@ -40,7 +44,8 @@ LATENCY_FILE = "latency.json"
 
 
 def read_snapshots(run_dir: Path) -> list[dict[str, Any]]:
-    """The run's snapshots.jsonl, one entry per step (a step written twice by a resumed run: the later line)."""
+    """The run's snapshots.jsonl, one entry per step (a step written twice by a resumed run: the
+    later line)."""
     path = Path(run_dir) / "snapshots.jsonl"
     if not path.is_file():
         return []
@@ -70,19 +75,20 @@ def _point(snap: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _fresh(result: Path, source: Path) -> bool:
+def is_fresh(result: Path, source: Path) -> bool:
     return result.is_file() and result.stat().st_mtime_ns >= source.stat().st_mtime_ns
 
 
 def _from_full_eval(path: Path, radii: Sequence[float]) -> dict[str, Any]:
-    """The curve point of the final model from its full evaluation (the same matched val queries and MAR)."""
-    val = json.loads(path.read_text(encoding="utf-8"))["metrics"]["sets"]["val"]
-    get = lambda mm: {
-        M.radius_key(r): mm["radii"].get(M.radius_key(r), {}).get("recall@1") for r in radii
-    }  # noqa: E731
+    """The curve point of the final model from its full evaluation (the same matched val queries and
+    MAR)."""
+    val = query_set(read_evaluation(path), "val")
+    if val is None:
+        raise DataError(path, "the evaluation has no val queries", "evaluate the run again")
+    get = lambda mm: {radius_key(r): schema.value(mm, r, RECALL_1) for r in radii}  # noqa: E731
     return {
         "n_queries": val["mean"]["n_queries"],
-        "recall@1": get(val["mean"]),
+        RECALL_1: get(val["mean"]),
         "maps": {m: get(mm) for m, mm in val["maps"].items() if mm["n_queries"]},
         "from": str(path),
     }
@@ -96,7 +102,8 @@ def evaluate_snapshots(
     workers: int = 0,
     final: tuple[int, Path] | None = None,
 ) -> list[dict[str, Any]]:
-    """Val Recall@1 (mean over maps) of every snapshot of a run, evaluating only those without a fresh cache file.
+    """Val Recall@1 (mean over maps) of every snapshot of a run, evaluating only those without a
+    fresh cache file.
 
     ``final``: (last step, its full evaluation's metrics.json); the snapshot of that step is the
     final model, so its point is read from that evaluation instead of embedding everything again.
@@ -124,13 +131,13 @@ def evaluate_snapshots(
                 "delete the run folder to redo this configuration",
             )
         if (
-            not _fresh(out, ckpt)
+            not is_fresh(out, ckpt)
             and final is not None
             and int(snap["step"]) == final[0]
-            and _fresh(final[1], ckpt)
+            and is_fresh(final[1], ckpt)
         ):
             atomic_write_json(out, {**_point(snap), **_from_full_eval(final[1], radii)})
-        elif not _fresh(out, ckpt):
+        elif not is_fresh(out, ckpt):
             if data is None:
                 trained, dataset, split = load_for_eval(ckpt, device=device)
                 data = (dataset, split)
@@ -146,7 +153,7 @@ def evaluate_snapshots(
                     {
                         **_point(snap),
                         "n_queries": got["n_queries"],
-                        "recall@1": {M.radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
+                        RECALL_1: {M.radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
                         "maps": {
                             m: {M.radius_key(r): got[f"{m}/recall@1/{r:g}m"] for r in radii}
                             for m in {k.split("/")[0] for k in got if k.count("/") == 2}
@@ -161,7 +168,8 @@ def evaluate_snapshots(
 def time_to_fraction(
     curve: Sequence[tuple[float, float | None]], final: float | None, fraction: float = 0.95
 ) -> float | None:
-    """Training seconds of the first curve point (seconds, recall) with recall ≥ ``fraction`` × ``final``.
+    """Training seconds of the first curve point (seconds, recall) with recall ≥ ``fraction`` ×
+    ``final``.
 
     None when there is no final value or no point reaches it. No interpolation: the answer is a
     measured snapshot, so it is exact to within one snapshot interval.
@@ -179,10 +187,12 @@ def time_to_fraction(
 
 
 def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val") -> dict[str, Any]:
-    """Recall@1 at every radius of ``radii`` per map and their mean (MAR), from an evaluation's retrievals.csv.
+    """Recall@1 at every radius of ``radii`` per map and their mean (MAR), from an evaluation's
+    retrievals.csv.
 
     The distance (cell centre or exact pose) is the one the evaluation used (the file's meta line);
-    only matched queries count, as in metrics.json, so the values at the evaluated radii are equal to it.
+    only matched queries count, as in metrics.json, so the values at the evaluated radii are equal
+    to it.
     """
     sub, meta = _read_set(csv_path, query_set)
     sub = sub.subset(sub.matched.astype(bool))
@@ -201,9 +211,10 @@ def radius_curve(csv_path: Path, radii: Sequence[float], query_set: str = "val")
 
 @lru_cache(maxsize=16)
 def _parsed(path: str, mtime_ns: int, size: int) -> tuple[M.Retrievals, dict[str, Any]]:
-    """A retrievals.csv parsed once per version of the file: the study's table is rebuilt after every step."""
+    """A retrievals.csv parsed once per version of the file: the study's table is rebuilt after
+    every step."""
     try:
-        return M.read_csv(Path(path).read_text(encoding="utf-8"), path)
+        return read_csv(Path(path).read_text(encoding="utf-8"), path)
     except (OSError, ValueError) as exc:
         raise DataError(
             Path(path),
@@ -284,173 +295,3 @@ def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> di
         "recall": curve["recall"].tolist(),
         "f1max": best["f1max"],
     }
-
-
-# latency ----------------------------------------------------------------------------------------
-def _pick(records: Sequence[Any], n: int) -> list[Any]:
-    """``n`` records spread evenly over the list (all when there are fewer)."""
-    if len(records) <= n:
-        return list(records)
-    return [records[int(i)] for i in np.linspace(0, len(records) - 1, n).round().astype(int)]
-
-
-def time_queries(
-    dataset: Any,
-    queries: Sequence[Any],
-    encode_one: Callable[[np.ndarray, str], np.ndarray],
-    index: Any,
-    k: int,
-    warmup: int = 5,
-) -> dict[str, Any]:
-    """Per query: load the scan, encode it (eval view + embed, or a descriptor), search its map; p50/p95 in ms.
-
-    Scans that fail to load are counted (``load_failures``), not timed; queries of a map without a
-    database are skipped. The first ``warmup`` queries are run but not timed.
-    """
-    parts: dict[str, list[float]] = {"load": [], "encode": [], "search": [], "encode+search": []}
-    failures = 0
-    usable = [q for q in queries if q.map_name in index.maps]
-    for i, rec in enumerate(track([*usable[:warmup], *usable], "query latency", unit="query")):
-        t0 = time.perf_counter()
-        try:
-            points = dataset.load(rec)
-        except ScanError:
-            failures += i >= warmup
-            continue
-        t1 = time.perf_counter()
-        enc = encode_one(points, rec.token)
-        t2 = time.perf_counter()
-        index.search(rec.map_name, enc, k)
-        t3 = time.perf_counter()
-        if i >= warmup:
-            for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t1)):
-                parts[key].append(dt * 1e3)
-    out: dict[str, Any] = {
-        "queries": len(parts["load"]),
-        "load_failures": int(failures),
-        "k": int(k),
-    }
-    for key, values in parts.items():
-        out[f"{key}_p50_ms"] = float(np.percentile(values, 50)) if values else None
-        out[f"{key}_p95_ms"] = float(np.percentile(values, 95)) if values else None
-    return out
-
-
-def _latency_queries(split: Any, n_queries: int) -> list[Any]:
-    """``n_queries`` val queries (matched or not) spread over every evaluated map."""
-    return _pick(
-        [q for m in split.eval_maps() for q in split.queries(m, "val", matched=None)], n_queries
-    )
-
-
-def _latency_index(method: Any, dataset: Any, split: Any) -> Any:
-    """The method's index of the full database (every evaluated map), embedded here."""
-    from placecell.evaluation.embed import surviving
-
-    db = [r for m in split.eval_maps() for r in split.database(m)]
-    enc, problems = method.encode(dataset, db, "latency: database")
-    return method.index(enc, surviving(db, problems), split)
-
-
-def _kept_index(folder: Path | None, checkpoint: Path, model: Any, split: Any) -> Any:
-    """The index that the checkpoint's evaluation kept (``evaluate(keep_index=…)``), if it is this model's; else None."""
-    from placecell.evaluation.index import PlaceIndex, model_checksum
-
-    if folder is None or not _fresh(folder / "schema.json", checkpoint):
-        return None
-    try:
-        index = PlaceIndex.load(
-            folder,
-            expect_model_checksum=model_checksum(model),
-            expect_class_checksum=split.classes.checksum(),
-        )
-    except PlacecellError as exc:
-        warn(f"{exc}; embedding the database again for the latency")
-        return None
-    return index if set(split.eval_maps()) <= set(index.maps) else None
-
-
-def model_latency(
-    checkpoint: Path,
-    out: Path,
-    *,
-    n_queries: int = 200,
-    device: str = "cpu",
-    workers: int = 0,
-    threads: int | None = None,
-    index_dir: Path | None = None,
-) -> dict[str, Any]:
-    """Latency of a trained model (cached in ``out``, redone when older than the checkpoint).
-
-    ``index_dir``: the index folder its evaluation kept; searched as is instead of embedding the
-    database again when it is newer than the checkpoint and holds this model's vectors.
-    """
-    from functools import partial
-
-    import torch
-
-    from placecell.evaluation.embed import embed_scan
-    from placecell.evaluation.evaluate import load_for_eval
-    from placecell.evaluation.retrieval import EmbedSettings, ModelRetriever
-
-    if _fresh(out, checkpoint):
-        return json.loads(out.read_text(encoding="utf-8"))
-    trained, dataset, split = load_for_eval(checkpoint, device=device)
-    embed = EmbedSettings.from_config(trained.config, workers=workers, device=device)
-    index = _kept_index(index_dir, checkpoint, trained.model, split)
-    source = "kept by the evaluation" if index is not None else "embedded for the latency"
-    if index is None:
-        index = _latency_index(ModelRetriever(trained.model, embed), dataset, split)
-    queries = _latency_queries(split, n_queries)
-    one = partial(
-        embed_scan,
-        trained.model,
-        decimation=embed.decimation,
-        seed=embed.seed,
-        num_points=embed.num_points,
-        device=device,
-    )
-    before = torch.get_num_threads()
-    try:
-        if threads:
-            torch.set_num_threads(threads)
-        result = {
-            **time_queries(dataset, queries, one, index, max(trained.config.eval.ks)),
-            "threads": torch.get_num_threads(),
-            "device": device,
-            "index": index.schema["kind"],
-            "index_source": source,
-            "encoder_parameters": sum(p.numel() for p in trained.model.encoder.parameters()),
-            "checkpoint": str(checkpoint),
-        }
-    finally:
-        torch.set_num_threads(before)
-    atomic_write_json(out, result)
-    return result
-
-
-def scan_context_latency(
-    dataset: Any,
-    split: Any,
-    out: Path,
-    *,
-    ks: Sequence[int],
-    n_queries: int = 200,
-    workers: int = 0,
-) -> dict[str, Any]:
-    """Latency of Scan Context (describe + ring-key candidates + column-shift re-ranking), cached in ``out``."""
-    from placecell.baselines.scan_context import ScanContext
-    from placecell.evaluation.scan_context import ScanContextRetriever
-
-    if out.is_file():
-        return json.loads(out.read_text(encoding="utf-8"))
-    method = ScanContextRetriever(ScanContext(), workers=workers)
-    index, queries = _latency_index(method, dataset, split), _latency_queries(split, n_queries)
-    result = {
-        **time_queries(
-            dataset, queries, lambda pts, _tok: method.sc.describe(pts)[None], index, max(ks)
-        ),
-        "index": index.schema["kind"],
-    }
-    atomic_write_json(out, result)
-    return result

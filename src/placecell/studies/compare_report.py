@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from placecell.evaluation import plots
-from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
+from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS, RECALL_1, pr_key
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.studies.compare_collect import (
@@ -68,7 +68,8 @@ def _params(m: dict[str, Any]) -> str:
 
 
 def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Per method: MAR Recall@1 / @1 % at 2, 9, 18 m, F1max, time to 95 %, spread, parameters, latency, status."""
+    """Per method: MAR Recall@1 / @1 % at 2, 9, 18 m, F1max, time to 95 %, spread, parameters,
+    latency, status."""
     columns = [
         "method",
         "encoder",
@@ -85,7 +86,7 @@ def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     ]
     rows = []
     for m in result["methods"]:
-        mean1, mean_p = m["recall@1"].get("mean", {}), m["recall@1%"].get("mean", {})
+        mean1, mean_p = m[RECALL_1].get("mean", {}), m["recall@1%"].get("mean", {})
         s18 = mean1.get("18", {})
         spread = (f"{s18['std']:.3f}, " if s18.get("std") is not None else "") + (
             f"{s18['min']:.3f}–{s18['max']:.3f}" if s18.get("min") is not None else ""
@@ -117,11 +118,12 @@ def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
 
 
 def map_table(result: dict[str, Any], rk: str) -> tuple[list[str], list[list[str]]]:
-    """At one radius: per method a Recall@1 row and a Recall@1 % row, a column per map and the mean."""
+    """At one radius: per method a Recall@1 row and a Recall@1 % row, a column per map and the
+    mean."""
     columns = ["method", "metric", *result["maps"], "mean"]
     rows = []
     for m in result["methods"]:
-        for j, key in enumerate(("recall@1", "recall@1%")):
+        for j, key in enumerate((RECALL_1, "recall@1%")):
             rows.append(
                 [
                     m["method"] if j == 0 else "",
@@ -136,13 +138,14 @@ def radius_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Issue 5's match-radius table: mean Recall@1 (MAR) at 2, 5, 9, 18, 25 m per method."""
     columns = ["method", *(f"{r} m" for r in RADIUS_TABLE)]
     return columns, [
-        [m["method"], *(_pm(m["recall@1"].get("mean", {}).get(r)) for r in RADIUS_TABLE)]
+        [m["method"], *(_pm(m[RECALL_1].get("mean", {}).get(r)) for r in RADIUS_TABLE)]
         for m in result["methods"]
     ]
 
 
 def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Per method and radius: F1max with P and R at it (MAR), and the queries accepted at its τ (summed over maps)."""
+    """Per method and radius: F1max with P and R at it (MAR), and the queries accepted at its τ
+    (summed over maps)."""
     columns = [
         "method",
         "radius",
@@ -168,10 +171,10 @@ def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]
                     m["method"],
                     f"{rk} m",
                     *(_pm(pr.get(k)) for k in PR_MEANS),
-                    counts["pr_positives"],
-                    counts["pr_accepted"],
-                    counts["pr_true_positives"],
-                    counts["pr_unmatched_accepted"]
+                    counts[pr_key("positives")],
+                    counts[pr_key("accepted")],
+                    counts[pr_key("true_positives")],
+                    counts[pr_key("unmatched_accepted")]
                     + (f" (of {n_un:.0f})" if n_un is not None else ""),
                 ]
             )
@@ -179,7 +182,8 @@ def unmatched_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]
 
 
 def novelty_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Per method (first seed, maps pooled) and novelty band: queries, top-1 within 2 and 18 m, median top-1 score."""
+    """Per method (first seed, maps pooled) and novelty band: queries, top-1 within 2 and 18 m,
+    median top-1 score."""
     near, far = PR_RADII[0], PR_RADII[-1]
     columns = [
         "method",
@@ -235,8 +239,9 @@ def _md(columns: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def render_markdown(result: dict[str, Any]) -> str:
-    """compare.md: provenance, the main table, the per-map tables, the radius table and the verdicts."""
-    pk = PERCENT_KEY.get(result.get("percent_of") or "classes", "1%cls")
+    """compare.md: provenance, the main table, the per-map tables, the radius table and the
+    verdicts."""
+    pk = PERCENT_KEYS.get(result.get("percent_of") or "classes", "1%cls")
     stops = [
         f"`{o}`"
         for o in result["overrides"]
@@ -251,21 +256,23 @@ def render_markdown(result: dict[str, Any]) -> str:
         "# placecell compare: classification vs contrastive vs Scan Context",
         "",
         f"- command: `{result['command']}`",
-        f"- dataset: `{result['dataroot']}`; base config `{result['config']}` (contrastive section from "
-        f"`{result['contrastive_config']}`); overrides: {', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
-        f"- training: {budget}; {result['snapshots']} evenly spaced snapshot(s) per run besides the pilot's "
-        f"(step {result.get('pilot_steps', '?')}); each model scored on its last.pt",
-        f"- {result['query_set']} queries against the full database of their map; values: mean ± sample std over "
-        f"seeds; Recall@1 % = {PERCENT_LABEL[pk]}; latency: p50 per query of embed (or describe) + search, "
-        f"first seed, {result['latency_queries']} queries",
+        f"- dataset: `{result['dataroot']}`; base config `{result['config']}` (contrastive section "
+        f"from `{result['contrastive_config']}`); overrides: "
+        f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
+        f"- training: {budget}; {result['snapshots']} evenly spaced snapshot(s) per run besides "
+        f"the pilot's (step {result.get('pilot_steps', '?')}); each model scored on its last.pt",
+        f"- {result['query_set']} queries against the full database of their map; values: mean ± "
+        f"sample std over seeds; Recall@1 % = {PERCENT_LABELS[pk]}; latency: p50 per query of "
+        f"embed (or describe) + search, first seed, {result['latency_queries']} queries",
         f"- machine: {provenance.describe(result['machine'])}",
-        f"- read from each run's `eval-last/metrics.json`, `eval-snapshots/` and `retrievals.csv`; updated "
-        f"{result['updated']}",
+        "- read from each run's `eval-last/metrics.json`, `eval-snapshots/` and `retrievals.csv`; "
+        f"updated {result['updated']}",
         "",
     ]
     if not result["same_queries"]:
         lines += [
-            "**Warning: the evaluations used different class spaces (splits); the numbers are not comparable.**",
+            "**Warning: the evaluations used different class spaces (splits); the numbers are not "
+            "comparable.**",
             "",
         ]
     lines += ["## Mean over maps (MAR)", "", *_md(*main_table(result))]
@@ -283,17 +290,18 @@ def render_markdown(result: dict[str, Any]) -> str:
         "",
         "## Unmatched queries: precision, recall and F1max of the top-1 over the score threshold",
         "",
-        "All queries of the set, matched and unmatched. Per map: F1max over thresholds τ (accept the top-1 if "
-        "its score ≥ τ), with the precision and recall at that τ; recall's denominator (positives) is the "
-        "queries with a database scan within the radius. F1max, precision and recall: mean over maps, then "
-        "± std over seeds; the counts: at each map's F1max τ, summed over maps, mean over seeds. The plot "
-        "pools the first seed's queries of all maps into one curve (its F1max in the legend).",
+        "All queries of the set, matched and unmatched. Per map: F1max over thresholds τ (accept "
+        "the top-1 if its score ≥ τ), with the precision and recall at that τ; recall's "
+        "denominator (positives) is the queries with a database scan within the radius. F1max, "
+        "precision and recall: mean over maps, then ± std over seeds; the counts: at each map's "
+        "F1max τ, summed over maps, mean over seeds. The plot pools the first seed's queries of "
+        "all maps into one curve (its F1max in the legend).",
         "",
         *_md(*unmatched_table(result)),
         "![precision-recall](precision_recall.png)",
         "",
-        "By how new the place is (first seed, every map's queries pooled; the bands use the evaluation's "
-        "distance to the nearest database scan):",
+        "By how new the place is (first seed, every map's queries pooled; the bands use the "
+        "evaluation's distance to the nearest database scan):",
         "",
         *_md(*novelty_table(result)),
         "## Recall@1 within 18 m against training time",
@@ -312,7 +320,7 @@ def write_compare(result: dict[str, Any], out: Path) -> None:
     plots.recall_vs_time(
         {
             m["method"]: [
-                [(p["train_seconds"], p["recall@1"].get(FRACTION_RADIUS)) for p in r["curve"]]
+                [(p["train_seconds"], p[RECALL_1].get(FRACTION_RADIUS)) for p in r["curve"]]
                 for r in m["runs"]
                 if r["status"] == "done"
             ]
@@ -322,7 +330,7 @@ def write_compare(result: dict[str, Any], out: Path) -> None:
         f"Recall@1 within {FRACTION_RADIUS} m",
     )
     plots.recall_vs_radius_methods(
-        {m["method"]: m["radius_curve"]["recall@1"] for m in result["methods"]},
+        {m["method"]: m["radius_curve"][RECALL_1] for m in result["methods"]},
         list(CURVE_RADII),
         out / "recall_vs_radius.png",
         marks=[float(r) for r in RADIUS_TABLE],

@@ -1,26 +1,30 @@
 """Hold one map out (the paper's out-of-domain future work), the four models as an ensemble, and the
 model trained on all maps blindly — one resumable study.
 
-Runs, each a folder ``<out>/<name>-<timestamp>/`` made by :func:`placecell.studies.runner.ensure_run`:
+Runs, each a folder ``<out>/<name>-<timestamp>/`` made by
+:func:`placecell.studies.runner.ensure_run`:
 
 * ``all-maps`` — the paper protocol on every map (the "train on all four blindly" model), scored
   on the paper split (``eval-last/``);
-* ``holdout-<M>`` for each held-out map M — trained on the other maps only (``data.protocol=holdout``),
-  scored on M's holdout split: database M's earlier ⌊0.9·N⌋ trainval keyframes, queries its later
-  ones, in time order (``eval-last/``).
+* ``holdout-<M>`` for each held-out map M — trained on the other maps only
+  (``data.protocol=holdout``), scored on M's holdout split: database M's earlier ⌊0.9·N⌋ trainval
+  keyframes, queries its later ones, in time order (``eval-last/``).
 
 Further evaluations, each a full evaluation folder (metrics.json, retrievals.csv, plots) under
-``<out>/evals/<model>_on_<split>/`` through :func:`placecell.evaluation.evaluate.evaluate_with`, redone only
-when a checkpoint is newer or the members changed: the all-maps model on each M's holdout split
-(the fair pair of the out-of-domain number: same scans, same K), each held-out model on the
-paper split (all maps), and the ensembles of the held-out models (``mean``, ``concat``, see
+``<out>/evals/<model>_on_<split>/`` through :func:`placecell.evaluation.evaluate.evaluate_with`,
+redone only when a checkpoint is newer or the members changed: the all-maps model on each M's
+holdout split (the fair pair of the out-of-domain number: same scans, same K), each held-out model
+on the paper split (all maps), and the ensembles of the held-out models (``mean``, ``concat``, see
 :mod:`placecell.evaluation.ensemble`) on the paper split and on each holdout split.
 
-The tables (:mod:`placecell.studies.holdout_report`) read every number from those metrics.json files.
+The tables (:mod:`placecell.studies.holdout_report`) read every number from those metrics.json
+files.
 
 Example::
 
-    result = run_holdout("configs/lite.yaml", "worlds/small", Path("runs/holdout"), overrides=["train.epochs=2"])
+    result = run_holdout(
+        "lite", "worlds/small", Path("runs/holdout"), overrides=["train.epochs=2"]
+    )
     columns, rows = ood_table(result)
 """
 
@@ -34,9 +38,21 @@ from typing import Any
 from placecell import __version__
 from placecell.config import Config, load_config
 from placecell.console import info
+from placecell.data.base import Dataset
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation.ensemble import AGGREGATIONS, EnsembleRetriever, Member, ensemble_split
+from placecell.evaluation.schema import (
+    PERCENT_KEYS,
+    RECALL_1,
+    Evaluation,
+    groups,
+    query_set,
+    radius_key,
+    read_evaluation,
+    recall_key,
+    value,
+)
 from placecell.runs import RunDir
 from placecell.studies import provenance
 from placecell.studies.holdout_report import ALL_MAPS, RADII, holdout_name, write_study
@@ -123,7 +139,8 @@ def run_holdout(
     query_set: str = "val",
     command: str | None = None,
 ) -> dict[str, Any]:
-    """Train what is missing, evaluate what is stale, write holdout.md / .json / .png; returns holdout.json's content."""
+    """Train what is missing, evaluate what is stale, write holdout.md / .json / .png; returns
+    holdout.json's content."""
     from placecell.data import open_dataset
     from placecell.evaluation.retrieval import QUERY_SETS
 
@@ -160,7 +177,8 @@ def run_holdout(
 
 
 def evaluation_plan(maps: Sequence[str]) -> list[tuple[str, list[str], str | None, str]]:
-    """The study's own evaluations: (model name, member run names, aggregation or None, split name)."""
+    """The study's own evaluations: (model name, member run names, aggregation or None, split
+    name)."""
     held = [holdout_name(m) for m in maps]
     plan: list[tuple[str, list[str], str | None, str]] = [
         (ALL_MAPS, [ALL_MAPS], None, h) for h in held
@@ -176,9 +194,10 @@ def eval_key(model: str, split: str) -> str:
 
 
 def ensure_evaluations(
-    out: Path, runs: dict[str, StudyRun], maps: Sequence[str], dataset: Any, cfg: Config
+    out: Path, runs: dict[str, StudyRun], maps: Sequence[str], dataset: Dataset, cfg: Config
 ) -> dict[str, dict[str, Any]]:
-    """Every evaluation of the study, ``{key: {"model", "split", "file", "action"}}``; stale ones are redone.
+    """Every evaluation of the study,
+    ``{key: {"model", "split", "file", "action"}}``; stale ones are redone.
 
     An evaluation folder is fresh when its metrics.json names the same checkpoints and is newer
     than each of them. Members are loaded once and cache their embeddings across evaluations.
@@ -238,7 +257,8 @@ def _entry(model: str, split: str, path: Path, action: str) -> dict[str, Any]:
 
 
 def fresh(folder: Path, checkpoints: Sequence[Path]) -> bool:
-    """Whether ``folder/metrics.json`` was made from exactly ``checkpoints`` after their last write."""
+    """Whether ``folder/metrics.json`` was made from exactly ``checkpoints`` after their last
+    write."""
     path = folder / "metrics.json"
     if not path.is_file() or read_json(path).get("checkpoints") != [str(c) for c in checkpoints]:
         return False
@@ -246,22 +266,20 @@ def fresh(folder: Path, checkpoints: Sequence[Path]) -> bool:
 
 
 # collecting the numbers ---------------------------------------------------------------------------
-def numbers(ev: dict[str, Any], query_set: str, name: str) -> dict[str, Any] | None:
-    """Recall@1 and Recall@1 % at 2 / 9 / 18 m of one map (or ``"mean"``) of an evaluation; None when the
-    evaluation has no such query set or map (Holland Village has no test scans on nuScenes)."""
-    from placecell.evaluation.markdown import PERCENT_KEY
-
-    s = ev["metrics"]["sets"].get(query_set)
-    mm = None if s is None else s["mean"] if name == "mean" else s["maps"].get(name)
+def numbers(ev: Evaluation, qset: str, name: str) -> dict[str, Any] | None:
+    """Recall@1 and Recall@1 % at 2 / 9 / 18 m of one map (or ``"mean"``) of an evaluation; None
+    when the evaluation has no such query set or map (Holland Village has no test scans on
+    nuScenes)."""
+    s = query_set(ev, qset)
+    mm = None if s is None else groups(s).get(name)
     if mm is None:
         return None
-    pk = PERCENT_KEY[ev.get("percent_of", "classes")]
+    pk = PERCENT_KEYS[ev.get("percent_of", "classes")]
     out: dict[str, Any] = {"n_queries": mm.get("n_queries"), "k_1%": mm.get("k", {}).get(pk)}
     for r in RADII:
-        got = mm.get("radii", {}).get(M.radius_key(r), {})
-        out[M.radius_key(r)] = {
-            "recall@1": got.get("recall@1"),
-            "recall@1%": got.get(f"recall@{pk}"),
+        out[radius_key(r)] = {
+            RECALL_1: value(mm, r, RECALL_1),
+            "recall@1%": value(mm, r, recall_key(pk)),
         }
     return out
 
@@ -282,9 +300,10 @@ def collect(
     evals: dict[str, dict[str, Any]],
     header: dict[str, Any],
 ) -> dict[str, Any]:
-    """holdout.json's content: the runs, the evaluations and both tables' numbers, read from the files."""
+    """holdout.json's content: the runs, the evaluations and both tables' numbers, read from the
+    files."""
     qset = header.get("query_set", "val")
-    loaded = {k: read_json(Path(e["file"])) for k, e in evals.items()}
+    loaded = {k: read_evaluation(e["file"]) for k, e in evals.items()}
     ood: dict[str, Any] = {}
     for m in maps:
         h = holdout_name(m)
@@ -343,8 +362,8 @@ def collect(
 
 
 def mean_numbers(parts: Sequence[dict[str, Any] | None]) -> dict[str, Any] | None:
-    """The unweighted mean over the held-out maps with matched queries of each Recall (MAR); None when an
-    evaluation is missing."""
+    """The unweighted mean over the held-out maps with matched queries of each Recall (MAR); None
+    when an evaluation is missing."""
     if not parts or any(p is None for p in parts):
         return None
     parts = [
@@ -354,7 +373,7 @@ def mean_numbers(parts: Sequence[dict[str, Any] | None]) -> dict[str, Any] | Non
     for r in RADII:
         rk = M.radius_key(r)
         out[rk] = {}
-        for key in ("recall@1", "recall@1%"):
+        for key in (RECALL_1, "recall@1%"):
             values = [p[rk][key] for p in parts]
             out[rk][key] = None if not values or None in values else sum(values) / len(values)
     return out

@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from placecell.evaluation import metrics as M
-from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
+from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS, RECALL_1
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.tables import MISSING, duration, fmt, markdown_table
 
-METRICS = (("recall@1", "R@1"), ("recall@1%", "R@1 %"))
+METRICS = ((RECALL_1, "R@1"), ("recall@1%", "R@1 %"))
 PLOT_COLUMNS = ("in-domain", "out-of-domain", "ensemble mean", "ensemble concat")
 PLOT_RADII = (18.0, 2.0)
 
@@ -34,7 +34,8 @@ def holdout_name(map_name: str) -> str:
 
 
 def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[Any]]:
-    """Per row group (a map, then "mean") a row per radius × metric: name, queries, metric, the columns' values."""
+    """Per row group (a map, then "mean") a row per radius × metric: name, queries, metric, the
+    columns' values."""
     rows: list[list[Any]] = []
     for name, by_col in groups.items():
         first = next((v for v in by_col.values() if v is not None), None)
@@ -52,7 +53,8 @@ def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[An
 
 
 def ood_table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
-    """Per held-out map: in-domain, the fair pair, out-of-domain and the ensembles (see :func:`captions`)."""
+    """Per held-out map: in-domain, the fair pair, out-of-domain and the ensembles (see
+    :func:`captions`)."""
     cols = list(result["ood_columns"])
     return ["held-out map", "queries", "metric", *cols], _rows(result["ood"], cols)
 
@@ -66,27 +68,30 @@ def paper_table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
 
 def captions(result: dict[str, Any]) -> dict[str, str]:
     """What each table's columns are: model, database and queries, exactly."""
-    pk = PERCENT_KEY[result["percent_of"]]
+    pk = PERCENT_KEYS[result["percent_of"]]
     qset = result["query_set"]
     scans = (
-        f"Every column scores the {qset} queries of the held-out map M against the same database: M's trainval "
-        "keyframes in time order, the first ⌊0.9·N⌋ the database, the rest the queries, kept when their 1 m cell "
-        "holds a database scan (the paper split and M's holdout split give exactly these scans). "
+        f"Every column scores the {qset} queries of the held-out map M against the same database: "
+        "M's trainval keyframes in time order, the first ⌊0.9·N⌋ the database, the rest the "
+        "queries, kept when their 1 m cell holds a database scan (the paper split and M's holdout "
+        "split give exactly these scans). "
     )
     ood = (
         scans
-        + "in-domain: the all-maps model (trained on the earlier 90 % of every map, M's database included) "
-        "on the paper split; all-maps, holdout split: the same model on M's holdout split, so its Recall@1 % uses "
-        "the out-of-domain model's K; out-of-domain: the model trained on the other maps only, which never saw "
-        "M; ensemble mean / concat: all held-out models together on M's holdout split — every member but one "
-        f"trained on M, so not out-of-domain. Recall@1 % = {PERCENT_LABEL[pk]} of the split (paper split: all "
-        "maps' training cells; holdout split: the other maps'). mean: over held-out maps with matched queries."
+        + "in-domain: the all-maps model (trained on the earlier 90 % of every map, M's database "
+        "included) on the paper split; all-maps, holdout split: the same model on M's holdout "
+        "split, so its Recall@1 % uses the out-of-domain model's K; out-of-domain: the model "
+        "trained on the other maps only, which never saw M; ensemble mean / concat: all held-out "
+        "models together on M's holdout split — every member but one trained on M, so not "
+        f"out-of-domain. Recall@1 % = {PERCENT_LABELS[pk]} of the split (paper split: all maps' "
+        "training cells; holdout split: the other maps'). mean: over held-out maps with matched "
+        "queries."
     )
     paper = (
-        f"The paper split on every map ({qset} queries of map m against m's training scans, the earlier 90 %): "
-        "all-maps model, each holdout-M model (on map M it is out-of-domain, marked † in holdout.md: its "
-        "database there is scans it never saw), the ensembles of the held-out models. mean (MAR) as in "
-        "metrics.json: over maps with matched queries."
+        f"The paper split on every map ({qset} queries of map m against m's training scans, the "
+        "earlier 90 %): all-maps model, each holdout-M model (on map M it is out-of-domain, "
+        "marked † in holdout.md: its database there is scans it never saw), the ensembles of the "
+        "held-out models. mean (MAR) as in metrics.json: over maps with matched queries."
     )
     return {"ood": ood, "paper": paper}
 
@@ -117,10 +122,11 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"- command: `{result['command']}`",
         f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
         f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
-        f"- held-out maps: {', '.join(result['maps'])}; {result['query_set']} queries; distance: {distance}",
+        f"- held-out maps: {', '.join(result['maps'])}; {result['query_set']} queries; distance: "
+        f"{distance}",
         f"- machine: {provenance.describe(result['machine'])}",
-        f"- every number read from the evaluations' `metrics.json` (= recompute_from_csv of their retrievals.csv); "
-        f"updated {result['updated']}",
+        "- every number read from the evaluations' `metrics.json` (= recompute_from_csv of their "
+        f"retrievals.csv); updated {result['updated']}",
         "",
         "## Out-of-domain: each held-out map",
         "",
@@ -166,7 +172,8 @@ def render_markdown(result: dict[str, Any]) -> str:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path:
-    """Per held-out map (and the mean), Recall@1 bars at 18 m and 2 m: in-domain, out-of-domain, ensembles."""
+    """Per held-out map (and the mean), Recall@1 bars at 18 m and 2 m: in-domain, out-of-domain,
+    ensembles."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,7 +195,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         for i, col in enumerate(PLOT_COLUMNS):
             got = [result["ood"][g][col] for g in groups]
             values = [
-                np.nan if v is None or v[rk]["recall@1"] is None else v[rk]["recall@1"] for v in got
+                np.nan if v is None or v[rk][RECALL_1] is None else v[rk][RECALL_1] for v in got
             ]
             ax.bar(x + (i - (len(PLOT_COLUMNS) - 1) / 2) * width, values, width, label=col)
         ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
@@ -203,7 +210,8 @@ def plot(result: dict[str, Any], path: Path) -> Path:
 
 
 def write_study(result: dict[str, Any], out: Path) -> None:
-    """holdout.png, holdout.md and holdout.json (last, so that it names the plot), each atomically."""
+    """holdout.png, holdout.md and holdout.json (last, so that it names the plot), each
+    atomically."""
     result["files"] = {
         "md": str(out / "holdout.md"),
         "json": str(out / "holdout.json"),

@@ -1,4 +1,5 @@
-"""The quality benchmark: one training run and its evaluation, as a BENCHMARKS.md-ready Recall table.
+"""The quality benchmark: one training run and its evaluation, as a docs-ready Recall
+table.
 
 Per query set, a row per (map, metric) — Recall@1, @5, @10, @1 % and the chance level of
 Recall@1 (what a uniformly random database scan scores) — and a column per radius
@@ -9,7 +10,7 @@ run lives in ``<out>/quality-<timestamp>/`` and is resumable like a sweep's
 
 Example::
 
-    cfg = load_config("configs/lite.yaml", ["data.dataroot=worlds/small", "train.epochs=3"])
+    cfg = load_config("lite", ["data.dataroot=worlds/small", "train.epochs=3"])
     result = run_quality(cfg, Path("runs/quality"))
     print(render_markdown(result))
 """
@@ -23,26 +24,34 @@ from typing import Any
 from placecell import __version__
 from placecell.config import Config, dump, load_config
 from placecell.evaluation import metrics as M
-from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
+from placecell.evaluation.schema import (
+    CHANCE_1,
+    PERCENT_KEYS,
+    PERCENT_LABELS,
+    RECALL_1,
+    read_evaluation,
+    recall_key,
+)
 from placecell.runs import RunDir, atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.runner import ensure_run, read_json, training_numbers
+from placecell.studies.runner import ensure_run, training_numbers
 from placecell.tables import duration, fmt, map_order, markdown_table, millions
 
-METRICS = (("recall@1", "Recall@1"), ("recall@5", "Recall@5"), ("recall@10", "Recall@10"))
-CHANCE = ("chance@1", "chance@1 (random scan)")
+METRICS = ((RECALL_1, "Recall@1"), (recall_key(5), "Recall@5"), (recall_key(10), "Recall@10"))
+CHANCE = (CHANCE_1, "chance@1 (random scan)")
 
 
 def run_quality(
     cfg: Config, out: Path, *, name: str = "quality", command: str | None = None
 ) -> dict[str, Any]:
-    """Train (or finish) and evaluate ``cfg`` in ``out``; returns (and writes) quality.json's content."""
+    """Train (or finish) and evaluate ``cfg`` in ``out``; returns (and writes) quality.json's
+    content."""
     out = Path(out)
     cfg = cfg.model_copy(deep=True)
     cfg.data.dataroot = Path(cfg.data.dataroot).resolve()
     out.mkdir(parents=True, exist_ok=True)
     done = ensure_run(cfg, out, name)
-    ev = read_json(done.eval_json)
+    ev = read_evaluation(done.eval_json)
     ran = load_config(RunDir(done.run_dir).config)  # what the run stored: its runs_dir and name too
     result = {
         "format": "placecell-quality",
@@ -81,8 +90,8 @@ def run_quality(
 
 def recall_table(qset: dict[str, Any], radii: list[float], percent_of: str) -> dict[str, Any]:
     """``{map or "mean": {"n_queries", "k_1%", radius key: {metric: value}}}`` of one query set."""
-    pk = PERCENT_KEY[percent_of]
-    keys = [k for k, _ in METRICS] + [f"recall@{pk}", CHANCE[0]]
+    pk = PERCENT_KEYS[percent_of]
+    keys = [k for k, _ in METRICS] + [recall_key(pk), CHANCE[0]]
     rows = {
         **{m: qset["maps"][m] for m in sorted(qset["maps"], key=map_order)},
         "mean": qset["mean"],
@@ -93,7 +102,7 @@ def recall_table(qset: dict[str, Any], radii: list[float], percent_of: str) -> d
         for r in radii:
             rk = M.radius_key(r)
             got = mm.get("radii", {}).get(rk, {})
-            entry[rk] = {("recall@1%" if k == f"recall@{pk}" else k): got.get(k) for k in keys}
+            entry[rk] = {("recall@1%" if k == recall_key(pk) else k): got.get(k) for k in keys}
         table[name] = entry
     return table
 
@@ -122,9 +131,10 @@ def table_rows(result: dict[str, Any], qset: str) -> tuple[list[str], list[list[
 
 
 def render_markdown(result: dict[str, Any]) -> str:
-    """quality.md: what ran and where, then a table per query set (maps × metrics, radii as columns)."""
+    """quality.md: what ran and where, then a table per query set (maps × metrics, radii as
+    columns)."""
     tr, cfg, model = result["training"], result["config"], result["model"]
-    pk = PERCENT_KEY[result["percent_of"]]
+    pk = PERCENT_KEYS[result["percent_of"]]
     distance = (
         "retrieved cell centre (φ⁻¹, the paper)"
         if result["distance"] == "cell"
@@ -139,10 +149,11 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"- model: {model['preset']} preset, embedding {model['embedding_dim']}, "
         f"normalisation {'on' if model['normalize'] else 'off'}, decimation {model['decimation']}, "
         f"{millions(tr['parameters'])} parameters, {result['num_classes']:,} classes",
-        f"- training: {tr['epochs']} epochs of {tr['train_scans']} scans, batch {cfg['train']['batch_size']}, "
-        f"seed {cfg['train']['seed']}; {tr['epoch_s'] or 0:.1f} s per epoch, {duration(tr['train_s'])} in all, "
-        f"{tr['samples_per_s'] or 0:.1f} samples/s",
-        f"- scored: `{result['eval_file']}` (last.pt); distance: {distance}; Recall@1 % = {PERCENT_LABEL[pk]}",
+        f"- training: {tr['epochs']} epochs of {tr['train_scans']} scans, batch "
+        f"{cfg['train']['batch_size']}, seed {cfg['train']['seed']}; {tr['epoch_s'] or 0:.1f} s "
+        f"per epoch, {duration(tr['train_s'])} in all, {tr['samples_per_s'] or 0:.1f} samples/s",
+        f"- scored: `{result['eval_file']}` (last.pt); distance: {distance}; Recall@1 % = "
+        f"{PERCENT_LABELS[pk]}",
         "",
     ]
     for qset in result["tables"]:

@@ -1,4 +1,5 @@
-"""One configuration of a study, resumable: find its run folder, finish its training, evaluate it once.
+"""One configuration of a study, resumable: find its run folder, finish its training, evaluate it
+once.
 
 A study (a sweep, a quality run) keeps each configuration's run in its own folder
 ``<study>/<name>-<timestamp>/``, made by :func:`placecell.training.loop.train` with
@@ -16,7 +17,7 @@ picked on the very validation queries it would then be scored on.
 
 Example::
 
-    cfg = load_config("configs/lite.yaml", ["data.dataroot=/abs/worlds/small", "train.epochs=1"])
+    cfg = load_config("lite", ["data.dataroot=/abs/worlds/small", "train.epochs=1"])
     done = ensure_run(cfg, Path("runs/sweep-x"), "emb256-dec20-normon-seed0")
     numbers = training_numbers(done.run_dir)      # epoch time, train time, parameters
 """
@@ -36,10 +37,10 @@ from placecell.runs import RunDir
 from placecell.training.snapshots import stop_status
 
 EVAL_FOLDER = "eval-last"
-# Keys that change how a run executes or how far it goes, not what it trains (a run resumes to the same
-# weights whatever they are; snapshots are copies of the weights on the way), so a run made with other
-# values still counts as this configuration's run. The stop keys (max_steps, max_minutes) are checked
-# by training_done instead: a run stopped earlier than asked is resumed.
+# Keys that change how a run executes or how far it goes, not what it trains (a run resumes to the
+# same weights whatever they are; snapshots are copies of the weights on the way), so a run made
+# with other values still counts as this configuration's run. The stop keys (max_steps, max_minutes)
+# are checked by training_done instead: a run stopped earlier than asked is resumed.
 NEUTRAL_KEYS = (
     "run.",
     "train.max_steps",
@@ -126,7 +127,8 @@ def check_same_config(run: RunDir, cfg: Config) -> None:
 
 
 def training_done(run: RunDir, cfg: Config) -> bool:
-    """Whether the run trained as far as ``cfg`` asks: all epochs, or its ``train.max_steps`` or ``train.max_minutes``.
+    """Whether the run trained as far as ``cfg`` asks: all epochs, or its ``train.max_steps`` or
+    ``train.max_minutes``.
 
     A run stopped by a limit that ``cfg`` does not set (or sets higher) is not done: it resumes.
     """
@@ -157,7 +159,8 @@ def eval_device(cfg: Config) -> str:
 
 
 def ensure_run(cfg: Config, folder: Path, name: str) -> StudyRun:
-    """Train (or resume) and evaluate configuration ``name`` in study folder ``folder``, doing only what is missing."""
+    """Train (or resume) and evaluate configuration ``name`` in study folder ``folder``, doing only
+    what is missing."""
     from placecell.evaluation.evaluate import evaluate_checkpoint
     from placecell.training.loop import train
 
@@ -188,12 +191,13 @@ def ensure_run(cfg: Config, folder: Path, name: str) -> StudyRun:
 
 
 def training_numbers(run_dir: Path) -> dict[str, Any]:
-    """Epoch time (mean over epochs), training time (their sum), parameters and epochs, from metrics.json.
+    """Epoch time (mean over epochs), training time (their sum), parameters and epochs, from
+    metrics.json.
 
     Times are the training loop's own (data loading, forward, backward, optimiser), without
     validation or checkpoint writes; an epoch interrupted and resumed counts its resumed part. A run
-    stopped inside its first epoch (``train.max_steps``, ``train.max_minutes``) has no epoch history:
-    its training time is the run's accumulated ``train_seconds``.
+    stopped inside its first epoch (``train.max_steps``, ``train.max_minutes``) has no epoch
+    history: its training time is the run's accumulated ``train_seconds``.
     """
     path = RunDir(Path(run_dir)).metrics_json
     data = read_json(path)

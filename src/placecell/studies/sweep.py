@@ -1,4 +1,5 @@
-"""The paper's appendix sweep in one call: embedding size × point decimation × normalisation (× seeds).
+"""The paper's appendix sweep in one call: embedding size × point decimation × normalisation
+(× seeds).
 
 Every grid point is one run of :func:`placecell.training.loop.train` in the sweep folder
 (``<out>/emb512-dec20-normon-seed0-<timestamp>/``), evaluated once on its ``last.pt``
@@ -11,7 +12,9 @@ killed sweep leaves a valid table of what it finished and picks up where it stop
 Example::
 
     points = plan([16, 256], [20, 10], [True, False], seeds=[0])
-    result = run_sweep("configs/lite.yaml", "worlds/small", points, Path("runs/sweep"), ["train.epochs=1"])
+    result = run_sweep(
+        "lite", "worlds/small", points, Path("runs/sweep"), ["train.epochs=1"]
+    )
     columns, rows = table(result)
 
 The grid machinery is shared by every study made of independent runs (``bench sweep``, ``bench
@@ -37,8 +40,14 @@ from placecell.config import Config, load_config
 from placecell.console import info, warn
 from placecell.errors import ConfigError, DataError, PlacecellError
 from placecell.evaluation import metrics as M
-from placecell.evaluation.markdown import PERCENT_KEY, PERCENT_LABEL
-from placecell.runs import RunDir, atomic_write_json, atomic_write_text
+from placecell.evaluation.schema import (
+    PERCENT_KEYS,
+    RECALL_1,
+    Evaluation,
+    read_evaluation,
+    recall_key,
+)
+from placecell.runs import RunDir
 from placecell.studies import provenance
 from placecell.studies.runner import (
     EVAL_FOLDER,
@@ -48,7 +57,8 @@ from placecell.studies.runner import (
     run_folders,
     training_numbers,
 )
-from placecell.tables import duration, fmt, map_order, markdown_table, millions
+from placecell.studies.sweep_report import write_sweep
+from placecell.tables import map_order
 
 SWITCH = {
     "on": True,
@@ -73,7 +83,10 @@ class SweepPoint:
 
     @property
     def name(self) -> str:
-        return f"emb{self.embedding}-dec{self.decimation}-norm{'on' if self.normalize else 'off'}-seed{self.seed}"
+        return (
+            f"emb{self.embedding}-dec{self.decimation}-norm{'on' if self.normalize else 'off'}"
+            f"-seed{self.seed}"
+        )
 
     def overrides(self) -> list[str]:
         """The config overrides that make this point out of the sweep's base config."""
@@ -137,8 +150,8 @@ class GridPoint(Protocol):
 
 
 SWEEP_HINT = (
-    "use --embedding, --decimation, --normalize, --seeds (train.seed in the config is the first seed) "
-    "and --dataroot instead"
+    "use --embedding, --decimation, --normalize, --seeds (train.seed in the config is the first "
+    "seed) and --dataroot instead"
 )
 
 
@@ -172,7 +185,8 @@ def run_grid(
     out: Path,
     write: Callable[[dict[str, str], dict[str, str]], None],
 ) -> None:
-    """Train and evaluate every point not done yet (:func:`ensure_run`), calling ``write(actions, errors)`` after each.
+    """Train and evaluate every point not done yet (:func:`ensure_run`), calling
+    ``write(actions, errors)`` after each.
 
     A point whose training raises an error other than a data / config problem is recorded in
     ``errors`` (name → message) and the grid goes on with the next one, so one broken point
@@ -226,7 +240,8 @@ def run_sweep(
     radius: float = 18.0,
     command: str | None = None,
 ) -> dict[str, Any]:
-    """Train and evaluate every point not done yet; returns (and writes) the sweep's table as sweep.json's content.
+    """Train and evaluate every point not done yet; returns (and writes) the sweep's table as
+    sweep.json's content.
 
     A point whose training raises an error other than a data / config problem is recorded as
     failed (the message in sweep.json and the table) and the sweep goes on with the next one.
@@ -264,13 +279,14 @@ def collect(
     actions: dict[str, str] | None = None,
     errors: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """The sweep's result from the files in ``out``: per point its run's training and evaluation numbers."""
+    """The sweep's result from the files in ``out``: per point its run's training and evaluation
+    numbers."""
     qset, radius = header.get("query_set", "val"), float(header.get("radius", 18.0))
     entries = [
         _entry(out, p, qset, radius, (actions or {}).get(p.name), (errors or {}).get(p.name))
         for p in points
     ]
-    maps = sorted({m for e in entries for m in e.get("recall@1", {}) if m != "mean"}, key=map_order)
+    maps = sorted({m for e in entries for m in e.get(RECALL_1, {}) if m != "mean"}, key=map_order)
     done = [e for e in entries if e["status"] == "done"]
     return {
         "format": "placecell-sweep",
@@ -299,11 +315,11 @@ def _entry(
     entry: dict[str, Any] = {"name": point.name, **asdict(point), **state}
     if run is not None:
         ev = run.root / EVAL_FOLDER / "metrics.json"
-        entry.update(_recalls(read_json(ev), ev, query_set, radius))
+        entry.update(_recalls(read_evaluation(ev), ev, query_set, radius))
     return entry
 
 
-def _recalls(ev: dict[str, Any], path: Path, qset: str, radius: float) -> dict[str, Any]:
+def _recalls(ev: Evaluation, path: Path, qset: str, radius: float) -> dict[str, Any]:
     """Recall@1 and Recall@1 % per map and their mean (MAR) at ``radius`` for one query set."""
     rk = M.radius_key(radius)
     sets = ev["metrics"]["sets"]
@@ -320,7 +336,7 @@ def _recalls(ev: dict[str, Any], path: Path, qset: str, radius: float) -> dict[s
             "pick --query-set val or test (the paper's tables use val)",
         )
     s = sets[qset]
-    pk = PERCENT_KEY[ev.get("percent_of", "classes")]
+    pk = PERCENT_KEYS[ev.get("percent_of", "classes")]
     rows = {**s["maps"], "mean": s["mean"]}
     get = lambda mm, key: mm.get("radii", {}).get(rk, {}).get(key)  # noqa: E731
     return {
@@ -328,97 +344,6 @@ def _recalls(ev: dict[str, Any], path: Path, qset: str, radius: float) -> dict[s
         "percent_of": ev.get("percent_of", "classes"),
         "k_one_percent": {name: mm["k"][pk] for name, mm in s["maps"].items()},
         "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
-        "recall@1": {name: get(mm, "recall@1") for name, mm in rows.items()},
-        "recall@1%": {name: get(mm, f"recall@{pk}") for name, mm in rows.items()},
+        RECALL_1: {name: get(mm, RECALL_1) for name, mm in rows.items()},
+        "recall@1%": {name: get(mm, recall_key(pk)) for name, mm in rows.items()},
     }
-
-
-# the table --------------------------------------------------------------------------------------
-def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
-    """The paper's appendix layout: per configuration a Recall@1 row and a Recall@1 % row."""
-    maps = result["maps"]
-    many_seeds = len(result["seeds"]) > 1
-    columns = [
-        "emb size",
-        "point decim",
-        "emb norm",
-        *(["seed"] if many_seeds else []),
-        "metric",
-        *maps,
-        "mean",
-        "epoch time (s)",
-        "train time",
-        "params",
-        "status",
-    ]
-    rows: list[list[Any]] = []
-    for e in result["entries"]:
-        tr = e.get("training") or {}
-        head = [
-            e["embedding"],
-            e["decimation"],
-            "on" if e["normalize"] else "off",
-            *([e["seed"]] if many_seeds else []),
-        ]
-        blank = [""] * len(head)  # the second row of a group leaves the configuration cells empty
-        status = e["status"] if e["status"] != "failed" else f"failed: {e.get('error', '')}"[:80]
-        for j, (key, label) in enumerate((("recall@1", "Recall@1"), ("recall@1%", "Recall@1 %"))):
-            values = [e.get(key, {}).get(m) for m in [*maps, "mean"]]
-            tail = (
-                [
-                    _round(tr.get("epoch_s")),
-                    duration(tr.get("train_s")),
-                    millions(tr.get("parameters")),
-                    status,
-                ]
-                if j == 0
-                else ["", "", "", ""]
-            )
-            rows.append([*(head if j == 0 else blank), label, *values, *tail])
-    return columns, rows
-
-
-def _round(v: float | None) -> int | None:
-    """Whole seconds, as the paper's table."""
-    return None if v is None else int(round(float(v)))
-
-
-def render_markdown(result: dict[str, Any]) -> str:
-    """sweep.md: provenance lines, then the table (pipes in cells escaped)."""
-    columns, rows = table(result)
-    pk = PERCENT_KEY.get(result.get("percent_of") or "classes", "1%cls")
-    k = result.get("k_one_percent") or {}
-    ks = sorted(set(k.values()))
-    done = sum(e["status"] == "done" for e in result["entries"])
-    tr = next((e["training"] for e in result["entries"] if e.get("training")), {})
-    lines = [
-        "# placecell hyperparameter sweep (the paper's appendix table)",
-        "",
-        f"- command: `{result['command']}`",
-        f"- dataset: `{result['dataroot']}`; base config `{result['config']}`; overrides: "
-        f"{', '.join(f'`{o}`' for o in result['overrides']) or 'none'}",
-        f"- {result['query_set']} queries, radius {result['radius']:g} m; Recall@1 % = "
-        f"{PERCENT_LABEL[pk]} (K = {', '.join(map(str, ks)) or '–'})",
-        f"- {done} of {len(result['entries'])} configurations done; {tr.get('train_scans', '?')} training scans, "
-        f"{tr.get('num_classes', '?')} classes; each model scored on its last.pt",
-        "- epoch time: mean training-loop time per epoch; train time: their sum (no validation, no checkpoints)",
-        f"- machine: {provenance.describe(result['machine'])}",
-        f"- numbers read from each run's `metrics.json` and `eval-last/metrics.json`; updated {result['updated']}",
-        "",
-        *markdown_table(columns, rows, align=_align, cell=_cell),
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def _align(column: str) -> str:
-    return "l" if column in ("emb norm", "metric", "status") else "r"
-
-
-def _cell(v: Any) -> str:
-    return fmt(v, missing="", thousands=False)
-
-
-def write_sweep(result: dict[str, Any], out: Path) -> None:
-    """sweep.json and sweep.md, each atomically."""
-    atomic_write_text(out / "sweep.md", render_markdown(result))
-    atomic_write_json(out / "sweep.json", result)

@@ -21,14 +21,13 @@ from __future__ import annotations
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from placecell.augment import collate, sample_rng
-from placecell.data.base import ScanRecord
+from placecell.data.base import Dataset, ScanRecord
 from placecell.errors import DataError, ScanError
 from placecell.models.views import ScanView
 from placecell.training.samplers import EpochBatches
@@ -42,7 +41,7 @@ class TrainScans(torch.utils.data.Dataset):
 
     def __init__(
         self,
-        dataset: Any,
+        dataset: Dataset,
         records: Sequence[ScanRecord],
         labels: np.ndarray,
         view: ScanView,

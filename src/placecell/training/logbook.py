@@ -1,4 +1,5 @@
-"""What a training run tells the world: ``train.log``, TensorBoard scalars, ``metrics.json``/``.md``.
+"""What a training run tells the world: ``train.log``, TensorBoard scalars,
+``metrics.json``/``.md``.
 
 Only the main process keeps a logbook (the other torchrun ranks have ``None``). Load
 failures are counted here: every one is counted, the first failure of each scan is logged by name,
@@ -19,7 +20,8 @@ MAX_LISTED = 50  # scans named in metrics.json per kind of problem list
 
 
 class Logbook:
-    """The main process's record of a run; ``state()`` / ``load_state()`` carry it across resumes."""
+    """The main process's record of a run; ``state()`` / ``load_state()`` carry it
+    across resumes."""
 
     def __init__(self, run: RunDir) -> None:
         from torch.utils.tensorboard import SummaryWriter
@@ -97,8 +99,9 @@ class Logbook:
 def epoch_line(record: dict[str, Any]) -> str:
     """The train.log line of a finished epoch."""
     return (
-        f"epoch {record['epoch']} done: loss {record['loss']:.4f} accuracy {record['accuracy']:.3f} "
-        f"lr {record['lr']:.3g} {record['samples_per_s']:.1f} samples/s ({record['seconds']:.1f} s)"
+        f"epoch {record['epoch']} done: loss {record['loss']:.4f} accuracy "
+        f"{record['accuracy']:.3f} lr {record['lr']:.3g} {record['samples_per_s']:.1f} samples/s "
+        f"({record['seconds']:.1f} s)"
     )
 
 
@@ -110,10 +113,12 @@ def render_markdown(data: dict[str, Any]) -> str:
         f"# Training: {data.get('run', '')}",
         "",
         f"- status: {data['status']}",
-        f"- training scans: {data.get('train_scans', '?')}, classes: {data.get('num_classes', '?')}, "
-        f"parameters: {data.get('parameters', '?')}",
-        f"- epochs: {data.get('epochs_done', 0)} of {data.get('epochs', '?')}, steps: {data.get('steps', 0)}",
-        f"- best: {best.get('metric', '–')} = {_fmt(best.get('value'))} (epoch {best.get('epoch', '–')})",
+        f"- training scans: {data.get('train_scans', '?')}, classes: "
+        f"{data.get('num_classes', '?')}, parameters: {data.get('parameters', '?')}",
+        f"- epochs: {data.get('epochs_done', 0)} of {data.get('epochs', '?')}, steps: "
+        f"{data.get('steps', 0)}",
+        f"- best: {best.get('metric', '–')} = {_fmt(best.get('value'))} (epoch "
+        f"{best.get('epoch', '–')})",
         f"- scan load failures: {fails['count']} ({fails['scans_affected']} scans, replaced); "
         f"skipped at listing: {data.get('listing_problems', {}).get('count', 0)}",
         "",

@@ -1,4 +1,5 @@
-"""Train the place model: scans → class ids of their cells → masked cross-entropy (the paper, §3.5.1).
+"""Train the place model: scans → class ids of their cells → masked cross-entropy (the paper,
+section 3.5.1).
 
 :func:`train` opens the dataset, makes the protocol's split, labels the training scans with the
 class space φ built from them, and runs epochs of augmented batches through the model and the
@@ -10,32 +11,28 @@ sampled Partial FC head with its own row optimiser (:mod:`placecell.training.sam
 ``train.snapshot_every`` writes step snapshots and ``train.max_minutes`` stops on a budget of
 training-loop time (:mod:`placecell.training.snapshots`). Every epoch it writes ``last.pt``; every
 ``val_every`` epochs it measures validation Recall@1 (18 m, mean over maps) through
-:func:`placecell.evaluation.evaluate.quick_recall` and keeps the best as ``best.pt``. A run resumes from
-any of its checkpoints to the same weights an uninterrupted run reaches (CPU, same config; with a
-sampled head from ``last.pt``, beside which its shards are kept).
+:func:`placecell.evaluation.retrieval.quick_recall` and keeps the best as ``best.pt``. A run resumes
+from any of its checkpoints to the same weights an uninterrupted run reaches (CPU, same config; with
+a sampled head from ``last.pt``, beside which its shards are kept).
 
 Under ``torchrun`` each process trains on its share of every epoch (DDP); only rank 0 writes.
 
 Example::
 
     from placecell.config import load_config
-    run_dir = train(load_config("configs/lite.yaml", ["train.epochs=2"]))
+    run_dir = train(load_config("lite", ["train.epochs=2"]))
     run_dir = train(load_config(run_dir / "config.yaml", ["train.epochs=4"]), resume=run_dir)
 """
 
 from __future__ import annotations
 
-import contextlib
-import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from placecell.config import Config
-from placecell.console import make_progress
 from placecell.models import build_model, count_parameters
 from placecell.models.trained import load_checkpoint, load_state
 from placecell.models.views import make_view
@@ -45,6 +42,7 @@ from placecell.training import distributed
 from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
 from placecell.training.optim import build_optimizer, build_scheduler
+from placecell.training.progress import VAL_METRIC, Progress, progress_bar, update_best
 from placecell.training.sampled_head import RowTraining
 from placecell.training.setup import (
     build_objective,
@@ -62,25 +60,10 @@ from placecell.training.snapshots import (
     stop_status,
 )
 
-VAL_METRIC = "recall@1/18m"  # the paper's headline number, mean over maps
-
-
-@dataclass
-class Progress:
-    """Where the run is; what a checkpoint needs besides the module states."""
-
-    epoch: int = 0  # completed epochs
-    epoch_step: int = 0  # steps done in the epoch in progress
-    step: int = 0  # global optimiser steps
-    running: dict[str, float] = field(
-        default_factory=lambda: {"loss": 0.0, "correct": 0.0, "count": 0.0}
-    )
-    best: dict[str, Any] = field(default_factory=dict)
-    train_seconds: float = 0.0  # training-loop time so far (steps and data), across resumes
-
 
 def train(cfg: Config, resume: Path | str | None = None) -> Path:
-    """Train (or continue training) per ``cfg``; returns the run folder. Under torchrun, every rank calls it."""
+    """Train (or continue training) per ``cfg``; returns the run folder. Under torchrun, every rank
+    calls it."""
     dist, device = distributed.setup(cfg.train.device)
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
     try:
@@ -92,7 +75,8 @@ def train(cfg: Config, resume: Path | str | None = None) -> Path:
 
 
 class Trainer:
-    """One run: data, model, loss, optimiser and schedule set up once; :meth:`run` does the epochs."""
+    """One run: data, model, loss, optimiser and schedule set up once; :meth:`run` does the
+    epochs."""
 
     def __init__(
         self, cfg: Config, resume: Path | str | None, dist: distributed.Dist, device: torch.device
@@ -141,7 +125,8 @@ class Trainer:
             self._open_book(ckpt_path, ckpt, len(records), listing)
 
     def run(self) -> Path:
-        """Train until ``train.epochs`` (or ``train.max_steps`` / ``max_minutes``); returns the run folder."""
+        """Train until ``train.epochs`` (or ``train.max_steps`` / ``max_minutes``); returns the run
+        folder."""
         status = "finished"
         stopped = self._stop_reason()
         if stopped:
@@ -155,7 +140,8 @@ class Trainer:
             ):  # stopped inside the epoch: keep its position for a resume
                 self._save(self.run_dir.last)
                 self._write(
-                    f"{status} (epoch {epoch + 1}, step {self.prog.epoch_step}/{self.steps}); last.pt saved"
+                    f"{status} (epoch {epoch + 1}, step {self.prog.epoch_step}/{self.steps}); "
+                    "last.pt saved"
                 )
                 break
             self._end_epoch(epoch, seen, time.perf_counter() - t0)
@@ -165,14 +151,15 @@ class Trainer:
 
     # one epoch ------------------------------------------------------------------------------
     def _epoch(self, epoch: int) -> tuple[int, str | None]:
-        """Steps through the rest of ``epoch``; returns the samples seen and why it stopped early, if it did."""
+        """Steps through the rest of ``epoch``; returns the samples seen and why it stopped early,
+        if it did."""
         cfg, prog, book = self.cfg.train, self.prog, self.book
         start_epoch(self.loader, epoch, skip_batches=prog.epoch_step)
         self.net.train()
         per_step = cfg.batch_size * self.dist.world_size
         seen, others = 0, []
         self.clock.resume()  # from here: steps and data loading count, checkpoint writes do not
-        with _progress_bar(self.dist.is_main) as bar:
+        with progress_bar(self.dist.is_main) as bar:
             task = (
                 bar.add_task(
                     f"epoch {epoch + 1}/{cfg.epochs}",
@@ -224,7 +211,8 @@ class Trainer:
         return float(out.loss.item()), out.correct, out.count
 
     def _stop_reason(self) -> str | None:
-        """Why training stops here (``train.max_steps`` / ``max_minutes`` reached), or None; rank 0's clock decides."""
+        """Why training stops here (``train.max_steps`` / ``max_minutes`` reached), or None; rank
+        0's clock decides."""
         t, prog = self.cfg.train, self.prog
         if t.max_steps and prog.step >= t.max_steps:
             return stop_status("max_steps", t.max_steps)
@@ -258,7 +246,7 @@ class Trainer:
                 else None
             )
             record["val"] = self.dist.broadcast(result)  # the others wait for rank 0
-        improved = _update_best(prog, record)
+        improved = update_best(prog, record)
         if self.book is not None:
             self.book.epoch_done(record)
             val = {
@@ -313,7 +301,8 @@ class Trainer:
             RowTraining.prune(last.parent, p.step)
 
     def _snapshot(self) -> None:
-        """``checkpoints/step-<N>.pt`` and its line in ``snapshots.jsonl`` (:mod:`placecell.training.snapshots`)."""
+        """``checkpoints/step-<N>.pt`` and its line in ``snapshots.jsonl``
+        (:mod:`placecell.training.snapshots`)."""
         p, rel = self.prog, snapshot_path(self.prog.step)
         self._save(self.run_dir.root / rel)
         self._snapped_at = p.step
@@ -384,13 +373,16 @@ class Trainer:
         }
         if self.rows is not None:
             book.write(
-                f"sampled head: {self.rows.head.num_classes:,} classes ({cfg.train.extra_classes:,} synthetic "
-                f"distractors), sample rate {cfg.train.sample_rate}, {self.rows.head.num_local:,} rows here"
+                f"sampled head: {self.rows.head.num_classes:,} classes "
+                f"({cfg.train.extra_classes:,} synthetic distractors), "
+                f"sample rate {cfg.train.sample_rate}, {self.rows.head.num_local:,} rows here"
             )
         book.write(
-            f"training {n_train} scans in {self.classes.num_classes} classes, {params:,} parameters "
+            f"training {n_train} scans in {self.classes.num_classes} classes, "
+            f"{params:,} parameters "
             f"({cfg.model.encoder}, {cfg.train.objective}, {cfg.train.precision}), "
-            f"{self.steps} steps/epoch × {cfg.train.epochs} epochs on {self.device} × {self.dist.world_size}"
+            f"{self.steps} steps/epoch × {cfg.train.epochs} epochs "
+            f"on {self.device} × {self.dist.world_size}"
         )
         if listing["count"]:
             book.write(
@@ -452,27 +444,3 @@ class Trainer:
             book.close()
         self.dist.barrier()
         return run.root
-
-
-@contextlib.contextmanager
-def _progress_bar(is_main: bool):
-    if not is_main:
-        yield None
-        return
-    with make_progress("samples") as bar:
-        yield bar
-
-
-def _update_best(prog: Progress, record: dict[str, Any]) -> bool:
-    value = (record.get("val") or {}).get(VAL_METRIC)
-    if value is None or not math.isfinite(value):
-        return False
-    if prog.best and prog.best.get("value") is not None and value <= prog.best["value"]:
-        return False
-    prog.best = {
-        "metric": VAL_METRIC,
-        "value": float(value),
-        "epoch": record["epoch"],
-        "step": record["step"],
-    }
-    return True

@@ -20,8 +20,10 @@ Objectives (``train.objective``):
   accuracy = anchors whose nearest other embedding in the batch is a positive.
 
 >>> import torch
->>> masks = proximity_masks(torch.tensor([[0.0, 0, 0], [5, 0, 0], [15, 0, 0], [40, 0, 0], [0, 0, 1]]), 10, 25)
->>> masks[0][0].tolist(), masks[1][0].tolist()   # scan 0: positive 1; negatives 3 (40 m) and 4 (other map)
+>>> positions = torch.tensor([[0.0, 0, 0], [5, 0, 0], [15, 0, 0], [40, 0, 0], [0, 0, 1]])
+>>> masks = proximity_masks(positions, 10, 25)
+>>> # scan 0: positive 1; negatives 3 (40 m) and 4 (other map)
+>>> masks[0][0].tolist(), masks[1][0].tolist()
 ([False, True, False, False, False], [False, False, False, True, True])
 """
 

@@ -26,7 +26,8 @@ Example::
 
     from placecell.config import load_config
     from placecell.training.loop import train
-    run = train(load_config("configs/lite.yaml", ["train.head=sampled", "train.extra_classes=1000000"]))
+    overrides = ["train.head=sampled", "train.extra_classes=1000000"]
+    run = train(load_config("lite", overrides))
 """
 
 from __future__ import annotations

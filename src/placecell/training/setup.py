@@ -15,12 +15,12 @@ import torch
 
 from placecell.config import Config, TrainConfig, dump
 from placecell.data import open_dataset
-from placecell.data.base import ProblemLog, problem_summary
+from placecell.data.base import Dataset, ProblemLog, problem_summary
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation.retrieval import EmbedSettings, quick_recall
 from placecell.losses import build_loss
 from placecell.places.labels import ClassSpace
-from placecell.places.protocols import make_split
+from placecell.places.protocols import Split, make_split
 from placecell.runs import RunDir, atomic_write_text, create_run, find_run
 from placecell.training import distributed
 from placecell.training.data import TrainScans
@@ -124,7 +124,7 @@ def seed_everything(cfg: TrainConfig) -> None:
 
 
 def validate(
-    model: torch.nn.Module, dataset: Any, split: Any, cfg: Config, device: torch.device
+    model: torch.nn.Module, dataset: Dataset, split: Split, cfg: Config, device: torch.device
 ) -> dict[str, Any]:
     """Validation Recall@1 through the evaluate helper, with the training run's eval decimation.
 

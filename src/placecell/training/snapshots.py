@@ -1,11 +1,12 @@
 """Training snapshots (``train.snapshot_every``) and the training clock (``train.max_minutes``).
 
 A snapshot is a checkpoint like ``last.pt`` (loadable by
-:func:`~placecell.training.checkpoint.load_trained`) written every N steps and at the end of
+:func:`~placecell.models.trained.load_trained`) written every N steps and at the end of
 training to ``<run>/checkpoints/step-<NNNNNNN>.pt``, with one JSON line in
-``<run>/snapshots.jsonl``::
+``<run>/snapshots.jsonl`` (wrapped here)::
 
-    {"step": 40, "epoch": 3, "samples": 2560, "train_seconds": 81.2, "path": "checkpoints/step-0000040.pt"}
+    {"step": 40, "epoch": 3, "samples": 2560, "train_seconds": 81.2,
+     "path": "checkpoints/step-0000040.pt"}
 
 ``epoch`` is the (1-based) epoch the step belongs to; ``samples`` the training samples seen by
 all ranks; ``train_seconds`` the accumulated wall time of the training loop (steps and data
@@ -18,8 +19,10 @@ A sampled head's rows are not in a snapshot (evaluation needs embeddings only); 
 
 >>> import tempfile, pathlib
 >>> run = pathlib.Path(tempfile.mkdtemp())
->>> record_snapshot(run, {"step": 5, "epoch": 1, "samples": 40, "train_seconds": 1.5, "path": snapshot_path(5)})
->>> record_snapshot(run, {"step": 10, "epoch": 2, "samples": 80, "train_seconds": 3.0, "path": snapshot_path(10)})
+>>> record_snapshot(run, {"step": 5, "epoch": 1, "samples": 40, "train_seconds": 1.5,
+...                       "path": snapshot_path(5)})
+>>> record_snapshot(run, {"step": 10, "epoch": 2, "samples": 80, "train_seconds": 3.0,
+...                       "path": snapshot_path(10)})
 >>> [s["path"] for s in read_snapshots(run)]
 ['checkpoints/step-0000005.pt', 'checkpoints/step-0000010.pt']
 """

@@ -9,7 +9,8 @@ Example::
 
     >>> import torch
     >>> shards = [{"format": FORMAT, "num_classes": 5, "class_start": a, "class_stop": b,
-    ...            "rows": {"weight": torch.arange(a, b).float()[:, None]}} for a, b in [(0, 3), (3, 5)]]
+    ...            "rows": {"weight": torch.arange(a, b).float()[:, None]}}
+    ...           for a, b in [(0, 3), (3, 5)]]
     >>> [s["rows"]["weight"].flatten().tolist() for s in reshard(shards, 3)]
     [[0.0, 1.0], [2.0, 3.0], [4.0]]
 """

@@ -37,7 +37,8 @@ Example::
     >>> head(torch.randn(4, 8), torch.tensor([1, 2, 3, 4])).backward()
     >>> opt.step()
     >>> moved = (head.weight != before).any(dim=1)
-    >>> bool(moved[[1, 2, 3, 4]].all()), int(moved.sum()) < 50   # positives moved, most rows did not
+    >>> # the positives moved, most rows did not
+    >>> bool(moved[[1, 2, 3, 4]].all()), int(moved.sum()) < 50
     (True, True)
 """
 
@@ -143,9 +144,13 @@ class RowAdam(RowOptimizer):
             raise ValueError(f"Adam betas must lie in [0, 1), got {betas}")
         if eps < 0 or weight_decay < 0:
             raise ValueError(f"eps and weight_decay must be >= 0, got {eps}, {weight_decay}")
-        defaults = dict(
-            lr=lr, betas=tuple(betas), eps=eps, weight_decay=weight_decay, decoupled=decoupled
-        )
+        defaults = {
+            "lr": lr,
+            "betas": tuple(betas),
+            "eps": eps,
+            "weight_decay": weight_decay,
+            "decoupled": decoupled,
+        }
         super().__init__(store, defaults)
 
     def update(
@@ -189,13 +194,13 @@ class RowSGD(RowOptimizer):
             raise ValueError("Nesterov momentum needs momentum > 0 and dampening = 0")
         # Plain SGD keeps no per-row state at all.
         self.slots = (("momentum_buffer", True), ("step", False)) if momentum > 0 else ()
-        defaults = dict(
-            lr=lr,
-            momentum=momentum,
-            dampening=dampening,
-            weight_decay=weight_decay,
-            nesterov=nesterov,
-        )
+        defaults = {
+            "lr": lr,
+            "momentum": momentum,
+            "dampening": dampening,
+            "weight_decay": weight_decay,
+            "nesterov": nesterov,
+        }
         super().__init__(store, defaults)
 
     def update(
