@@ -17,8 +17,10 @@ from placecell.evaluation.schema import (
     PERCENT_KEYS,
     PERCENT_LABELS,
     RECALL_1,
+    radius_key,
     recall_key,
 )
+from placecell.tables import markdown_table
 
 HEADLINE_RADIUS = 18.0  # the paper's (LCPR's) radius
 
@@ -63,45 +65,30 @@ def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[li
     return cols, rows
 
 
-def _fmt(v: Any) -> str:
-    return "–" if v is None else f"{v:.3f}" if isinstance(v, float) else f"{v:,}"
-
-
-def _row(a: str, b: str, values: list[Any]) -> str:
-    return f"| {a} | {b} | " + " | ".join(_fmt(v) for v in values) + " |"
-
-
 def _set_lines(qset: str, s: dict, m: dict, pk: str) -> list[str]:
-    """The two tables of one query set."""
+    """The two tables of one query set: the paper's layout at the headline radius, then all."""
     maps = list(s["maps"])
-    header = ["| | | " + " | ".join(maps) + " | mean |", "|---|---|" + "---|" * (len(maps) + 1)]
+    columns = ["", "", *maps, "mean"]
     mean = s["mean"].get("radii", {})
-    cell = lambda rk, key: (
-        [s["maps"][n]["radii"][rk].get(key) for n in maps] + [mean.get(rk, {}).get(key)]
-    )  # noqa: E731
-    per_map = lambda f: [f(s["maps"][n]) for n in maps] + [None]  # noqa: E731
+
+    def cell(rk: str, key: str) -> list[Any]:
+        return [s["maps"][n]["radii"][rk].get(key) for n in maps] + [mean.get(rk, {}).get(key)]
+
+    def per_map(field: Any) -> list[Any]:
+        return [field(s["maps"][n]) for n in maps] + [None]
+
     hk = headline_radius(m["radii"])
-    lines = [
-        f"## {qset} queries",
-        "",
-        f"Paper layout, radius {hk} m, 1 % = {PERCENT_LABELS[pk]}:",
-        "",
-        *header,
-        _row("Recall@1", "", cell(hk, RECALL_1)),
-        _row("Recall@1 %", "", cell(hk, recall_key(pk))),
-        "",
-        "All radii:",
-        "",
-        *header,
-        _row("queries N′", "", per_map(lambda x: x["n_queries"])),
-        _row("unmatched", "", per_map(lambda x: x["n_unmatched"])),
-        _row("database", "", per_map(lambda x: x["db_size"])),
+    paper = [["Recall@1", "", *cell(hk, RECALL_1)], ["Recall@1 %", "", *cell(hk, recall_key(pk))]]
+    every = [
+        ["queries N′", "", *per_map(lambda x: x["n_queries"])],
+        ["unmatched", "", *per_map(lambda x: x["n_unmatched"])],
+        ["database", "", *per_map(lambda x: x["db_size"])],
     ]
     for key, label in [("1%cls", "classes"), ("1%db", "database"), ("1%q", "queries")]:
-        lines.append(_row(f"K of 1 % {label}", "", per_map(lambda x, key=key: x["k"][key])))
+        every.append([f"K of 1 % {label}", "", *per_map(lambda x, key=key: x["k"][key])])
     keys = [
         (RECALL_1, "Recall@1"),
-        (CHANCE_1, CHANCE_1),
+        (CHANCE_1, "chance@1"),
         *((recall_key(k), f"Recall@{k}") for k in m["ks"] if k != 1),
         (recall_key("1%cls"), "Recall@1 % classes"),
         (recall_key("1%db"), "Recall@1 % database"),
@@ -109,12 +96,23 @@ def _set_lines(qset: str, s: dict, m: dict, pk: str) -> list[str]:
         (F1MAX, "F1max"),
     ]
     for r in m["radii"]:
-        rk = M.radius_key(r)
-        lines += [
-            _row(f"**{rk} m**" if i == 0 else "", label, cell(rk, key))
+        rk = radius_key(r)
+        every += [
+            [f"**{rk} m**" if i == 0 else "", label, *cell(rk, key)]
             for i, (key, label) in enumerate(keys)
         ]
-    return lines + [""]
+    return [
+        f"## {qset} queries",
+        "",
+        f"Paper layout, radius {hk} m, 1 % = {PERCENT_LABELS[pk]}:",
+        "",
+        *markdown_table(columns, paper, escape=False),
+        "",
+        "All radii:",
+        "",
+        *markdown_table(columns, every, escape=False),
+        "",
+    ]
 
 
 def render_markdown(result: dict) -> str:

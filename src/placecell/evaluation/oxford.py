@@ -2,8 +2,8 @@
 rankings.csv.
 
 The protocol itself (which run is a database for which queries, 25 m positives, 1 % of each
-database) is :func:`placecell.evaluation.oxford_protocol.oxford_protocol`; this module runs a method through it
-and writes an output folder like :mod:`placecell.evaluation.evaluate` does::
+database) is :func:`placecell.evaluation.oxford_protocol.oxford_protocol`; this module runs a
+method through it and writes an output folder like :mod:`placecell.evaluation.evaluate` does::
 
     oxford.json     AR@1, AR@1 %, the mean Recall@N curve (N = 1..25), every pair's numbers
     oxford.md       the headline numbers and a table per database run
@@ -148,8 +148,9 @@ def evaluate_oxford(
     """Encode every scan of ``runs``, rank each pair's queries, write the folder; returns
     oxford.json.
 
-    ``runs`` None uses every run; pass :func:`placecell.evaluation.oxford_protocol.evaluation_runs` for the 23 of
-    the published numbers. ``all_scans_are_queries`` drops the four test regions (data that is not
+    ``runs`` None uses every run; pass
+    :func:`placecell.evaluation.oxford_protocol.evaluation_runs` for the 23 of the published
+    numbers. ``all_scans_are_queries`` drops the four test regions (data that is not
     Oxford RobotCar in this format).
     """
     out = Path(out_dir)
