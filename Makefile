@@ -38,7 +38,7 @@ format: venv
 
 # The docs site (mkdocs-material), built strict: a broken link or a page missing from the nav fails.
 docs: venv
-	$(VENV)/bin/mkdocs build --strict -d site
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict -d site
 
 test-slow: venv devkit
 	PLACECELL_DEVKIT_PYTHON=$(abspath $(DEVKIT_VENV))/bin/python $(PY) -m pytest -q -m slow

@@ -135,7 +135,7 @@ def map_table(result: dict[str, Any], rk: str) -> tuple[list[str], list[list[str
 
 
 def radius_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Issue 5's match-radius table: mean Recall@1 (MAR) at 2, 5, 9, 18, 25 m per method."""
+    """The match-radius table: mean Recall@1 (MAR) at 2, 5, 9, 18, 25 m per method."""
     columns = ["method", *(f"{r} m" for r in RADIUS_TABLE)]
     return columns, [
         [m["method"], *(_pm(m[RECALL_1].get("mean", {}).get(r)) for r in RADIUS_TABLE)]
