@@ -44,7 +44,8 @@ import numpy as np
 from placecell.config import Config
 from placecell.data.base import Dataset, ProblemLog, ScanProblem, ScanRecord
 from placecell.errors import DataError
-from placecell.evaluation.retrieval import SearchIndex
+from placecell.evaluation.retrieval import ModelRetriever, SearchIndex
+from placecell.models.trained import Trained
 from placecell.places.protocols import Split
 
 AGGREGATIONS = ("mean", "concat")
@@ -85,8 +86,8 @@ class Member:
     study share its embeddings with the ensembles.
     """
 
-    trained: Any  # placecell.training.checkpoint.Trained
-    retriever: Any  # placecell.evaluation.retrieval.ModelRetriever
+    trained: Trained
+    retriever: ModelRetriever
     _rows: dict[str, np.ndarray | ScanProblem] = field(default_factory=dict, repr=False)
 
     @classmethod

@@ -37,7 +37,7 @@ import uuid
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import faiss
 import numpy as np
@@ -47,6 +47,9 @@ from placecell.data.base import ScanRecord
 from placecell.errors import DataError
 from placecell.evaluation.index_meta import IndexMeta
 from placecell.places.labels import ClassSpace
+
+if TYPE_CHECKING:
+    import torch
 
 SCHEMA_VERSION = 1
 KINDS = ("exact", "hnsw", "ivfpq")
@@ -59,7 +62,7 @@ REBUILD_HINT = (
 )
 
 
-def model_checksum(model: Any) -> str:
+def model_checksum(model: torch.nn.Module) -> str:
     """sha256 of a model's state_dict (names, dtypes, shapes and bytes): an index is tied to one
     model."""
     import torch

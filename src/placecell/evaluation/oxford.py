@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -53,6 +53,20 @@ CSV_COLUMNS = (
     "retrieved_tokens",
     "retrieved_distances_m",
 )
+
+
+class OxfordMethod(Protocol):
+    """What the Oxford evaluation needs of a method: encode scans, rank each pair's database."""
+
+    def encode(
+        self, dataset: Dataset, records: Sequence[ScanRecord]
+    ) -> tuple[np.ndarray, ProblemLog]: ...
+
+    def rank(
+        self, encodings: np.ndarray, pairs: Sequence[protocol.OxfordPair]
+    ) -> list[np.ndarray]: ...
+
+    def describe(self) -> dict[str, Any]: ...
 
 
 @dataclass
@@ -138,7 +152,7 @@ class ScanContextEncoder:
 
 
 def evaluate_oxford(
-    method: Any,
+    method: OxfordMethod,
     dataset: Dataset,
     out_dir: Path | str,
     *,

@@ -36,6 +36,7 @@ from placecell.evaluation.embed import map_scans
 from placecell.evaluation.evaluate import evaluate_with
 from placecell.evaluation.index_meta import IndexMeta
 from placecell.evaluation.retrieval import EvalSource
+from placecell.places.labels import ClassSpace
 from placecell.places.protocols import Split
 
 
@@ -59,7 +60,7 @@ class ScanContextIndex:
         self,
         descs: np.ndarray,
         records: Sequence[ScanRecord],
-        classes: Any,
+        classes: ClassSpace,
         sc: ScanContext,
         protocol: str = "paper",
     ) -> None:

@@ -24,7 +24,7 @@ and for embedding (:mod:`placecell.evaluation.embed`) alike, so both see the sam
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from placecell.augment import (
 from placecell.config import AugmentConfig
 from placecell.config.model import ModelConfig, RangeImageConfig
 from placecell.models.range_image import range_image
+
+if TYPE_CHECKING:
+    import torch
 
 
 class ScanView(Protocol):
@@ -100,6 +103,6 @@ def make_view(model: ModelConfig | None, augment: AugmentConfig) -> ScanView:
     return PointView(augment)
 
 
-def model_view(model: Any, augment: AugmentConfig) -> ScanView:
+def model_view(model: torch.nn.Module, augment: AugmentConfig) -> ScanView:
     """The view of a built model (:attr:`PlaceModel.spec`), for embedding with any model object."""
     return make_view(getattr(model, "spec", None), augment)
