@@ -48,6 +48,7 @@ from placecell.studies.cells_report import write_cells
 from placecell.studies.runner import EVAL_FOLDER, read_json
 from placecell.studies.sweep import point_configs, point_entry, run_grid
 from placecell.tables import map_order
+from placecell.training.logbook import read_training_metrics
 
 RADII = (2.0, 18.0)  # the paper's proposal and its (LCPR's) radius
 GRIDS = ("cross", "full")
@@ -292,5 +293,5 @@ def collect(
 def train_seconds(metrics_json: Path, training: dict[str, Any]) -> float | None:
     """The training loop's wall time: metrics.json's ``train_seconds`` (partial epochs and resumes
     included), else the sum of its epochs' times."""
-    got = read_json(metrics_json).get("train_seconds")
+    got = read_training_metrics(metrics_json).get("train_seconds")
     return float(got) if got is not None else training.get("train_s")

@@ -53,6 +53,7 @@ from placecell.studies.runner import (
     read_json,
     run_folders,
 )
+from placecell.training.logbook import read_training_metrics
 
 ENCODERS = tuple(get_args(ModelConfig.model_fields["encoder"].annotation))
 OBJECTIVES = tuple(get_args(TrainConfig.model_fields["objective"].annotation))
@@ -167,7 +168,7 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
     path = run.root / PLAN_FILE
     if path.is_file():
         return int(read_json(path)["snapshot_every"])
-    metrics = read_json(run.metrics_json)
+    metrics = read_training_metrics(run.metrics_json)
     planned = cfg.train.epochs * int(metrics["steps_per_epoch"])
     if cfg.train.max_steps:
         planned = min(planned, cfg.train.max_steps)
@@ -319,7 +320,7 @@ def run_compare(
         def job(point: ComparePoint = point, cfg: Config = cfg) -> None:
             done = ensure_point(cfg, out, point.name, snapshots)
             actions[point.name] = done.action
-            steps = read_json(RunDir(done.run_dir).metrics_json)["steps"]
+            steps = read_training_metrics(done.run_dir)["steps"]
             if snapshot_evals:
                 evaluate_snapshots(
                     done.run_dir,

@@ -34,6 +34,7 @@ from placecell.config import Config, load_config
 from placecell.console import info
 from placecell.errors import ConfigError, DataError
 from placecell.runs import RunDir
+from placecell.training.logbook import read_training_metrics
 from placecell.training.snapshots import stop_status
 
 EVAL_FOLDER = "eval-last"
@@ -134,7 +135,7 @@ def training_done(run: RunDir, cfg: Config) -> bool:
     """
     if not run.last.is_file() or not run.metrics_json.is_file():
         return False
-    status = read_json(run.metrics_json).get("status", "")
+    status = read_training_metrics(run.metrics_json).get("status", "")
     limits = {
         stop_status(key, value)
         for key in ("max_steps", "max_minutes")
@@ -200,7 +201,7 @@ def training_numbers(run_dir: Path) -> dict[str, Any]:
     history: its training time is the run's accumulated ``train_seconds``.
     """
     path = RunDir(Path(run_dir)).metrics_json
-    data = read_json(path)
+    data = read_training_metrics(path)
     seconds = [float(h["seconds"]) for h in data.get("history", [])]
     rates = [float(h["samples_per_s"]) for h in data.get("history", [])]
     return {

@@ -8,15 +8,73 @@ and ``metrics.json`` lists the counts by problem and the scans (never dropped si
 
 from __future__ import annotations
 
+import json
 import math
-from typing import Any
+from pathlib import Path
+from typing import Any, TypedDict
 
 from placecell.console import warn
+from placecell.errors import DataError
 from placecell.runs import RunDir, RunLog, atomic_write_json, atomic_write_text, json_safe
 from placecell.tables import MISSING, fmt, markdown_table
 from placecell.training.data import Failure
 
 MAX_LISTED = 50  # scans named in metrics.json per kind of problem list
+
+
+class EpochRecord(TypedDict, total=False):
+    """One finished epoch in ``history`` (``val`` only on validation epochs)."""
+
+    epoch: int
+    step: int
+    loss: float
+    accuracy: float
+    lr: float
+    seconds: float
+    samples_per_s: float
+    val: dict[str, Any]
+
+
+class TrainingMetrics(TypedDict, total=False):
+    """A run folder's ``metrics.json``: the run's summary, its best validation and every epoch.
+
+    (An evaluation folder's ``metrics.json`` is :class:`placecell.evaluation.schema.Evaluation`.)
+    """
+
+    kind: str  # "train"
+    status: str
+    run: str
+    dataset: str
+    protocol: str
+    train_scans: int
+    num_classes: int
+    parameters: int
+    epochs: int
+    epochs_done: int
+    steps: int
+    steps_per_epoch: int
+    train_seconds: float
+    class_checksum: str
+    best: dict[str, Any]
+    load_failures: dict[str, Any]
+    listing_problems: dict[str, Any]
+    history: list[EpochRecord]
+
+
+def read_training_metrics(path: Path | str) -> TrainingMetrics:
+    """A run's ``metrics.json`` (the file, or the run folder holding it)."""
+    path = Path(path)
+    if path.is_dir():
+        path = RunDir(path).metrics_json
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DataError(
+            path, f"cannot read the run's metrics ({exc})", "train the run first"
+        ) from None
+    if not isinstance(data, dict) or "history" not in data:
+        raise DataError(path, "not a training run's metrics.json (no history)", "pass a run folder")
+    return data  # type: ignore[return-value]
 
 
 class Logbook:
@@ -29,7 +87,7 @@ class Logbook:
         self.run = run
         self.log = RunLog(run.log)
         self.tb = SummaryWriter(str(run.tensorboard))
-        self.history: list[dict[str, Any]] = []
+        self.history: list[EpochRecord] = []
         self.failures: dict[str, dict[str, Any]] = {}  # token -> {path, problem, count}
         self.summary: dict[str, Any] = {}
 
@@ -73,7 +131,7 @@ class Logbook:
 
     def write_metrics(self, status: str, best: dict[str, Any]) -> None:
         """Rewrite metrics.json and metrics.md from the run's state (atomically, every epoch)."""
-        data = {
+        data: TrainingMetrics = {
             "kind": "train",
             "status": status,
             **self.summary,
