@@ -121,6 +121,31 @@ def test_config_imports_only_the_errors() -> None:
     assert not outside, f"placecell.config imports {sorted(outside)}"
 
 
+def test_every_name_imported_from_placecell_exists() -> None:
+    """Imports inside functions run late (the CLI defers them for a quick --help): check them all
+    now, so a moved name fails here rather than in a user's command."""
+    import importlib
+
+    missing = []
+    for path in [
+        *(SRC / PACKAGE).rglob("*.py"),
+        *TESTS.glob("*.py"),
+        *(TESTS.parent / "bench").rglob("*.py"),
+    ]:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not (isinstance(node, ast.ImportFrom) and (node.module or "").startswith(PACKAGE)):
+                continue
+            module = importlib.import_module(node.module)
+            for alias in node.names:
+                name = alias.name
+                if not hasattr(module, name):
+                    try:
+                        importlib.import_module(f"{node.module}.{name}")
+                    except ImportError:
+                        missing.append(f"{path.name}:{node.lineno} {node.module}.{name}")
+    assert not missing, missing
+
+
 def test_no_test_module_imports_another() -> None:
     tests = {p.stem for p in TESTS.glob("test_*.py")}
     offenders = []

@@ -98,13 +98,8 @@ def sweep(
     from placecell.console import info, print_table
     from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS
     from placecell.studies import provenance
-    from placecell.studies.sweep import (
-        parse_ints,
-        parse_switches,
-        plan,
-        run_sweep,
-        table,
-    )
+    from placecell.studies.sweep import parse_ints, parse_switches, plan, run_sweep
+    from placecell.studies.sweep_report import table
 
     base_seed = load_config(config, overrides or []).train.seed
     points = plan(
