@@ -8,27 +8,17 @@ from pathlib import Path
 
 import pytest
 
+from helpers import tiny_overrides
 from placecell.errors import ConfigError
 from placecell.studies import head_recall
 
-ROOT = Path(__file__).resolve().parents[1]
-FEW_STEPS = [
-    "train.max_steps=3",
-    "train.epochs=1",
-    "train.val_every=0",
-    "train.batch_size=8",
-    "train.workers=0",
-]
-
-
-def _bench():
-    return head_recall
+FEW_STEPS = tiny_overrides("train.max_steps=3", "train.epochs=1", "train.val_every=0")
 
 
 def test_bench_compares_sampled_with_full_head_and_resumes(
     tiny_world: Path, tmp_path: Path
 ) -> None:
-    bench = _bench()
+    bench = head_recall
     argv = [
         "--config",
         "lite",
@@ -74,4 +64,4 @@ def test_bench_compares_sampled_with_full_head_and_resumes(
 )
 def test_bench_refuses_overrides_of_the_keys_it_sets(tmp_path: Path, override: str) -> None:
     with pytest.raises(ConfigError, match="sets this key itself"):
-        _bench().main(["--dataroot", str(tmp_path), "--out", str(tmp_path / "study"), override])
+        head_recall.main(["--dataroot", str(tmp_path), "--out", str(tmp_path / "study"), override])

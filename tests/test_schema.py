@@ -56,6 +56,9 @@ def test_a_wrong_file_is_refused_with_what_to_do(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="not an evaluation's metrics.json"):
         schema.read_evaluation(tmp_path)
     assert read_training_metrics(tmp_path)["kind"] == "train"
+    (tmp_path / "metrics.json").write_text("[1, 2]")
+    with pytest.raises(DataError, match="not a JSON object"):
+        read_training_metrics(tmp_path)
     (tmp_path / "metrics.json").write_text("{torn")
     with pytest.raises(DataError, match="cannot read the evaluation"):
         schema.read_evaluation(tmp_path / "metrics.json")

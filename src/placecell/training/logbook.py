@@ -72,8 +72,10 @@ def read_training_metrics(path: Path | str) -> TrainingMetrics:
         raise DataError(
             path, f"cannot read the run's metrics ({exc})", "train the run first"
         ) from None
-    if not isinstance(data, dict) or "history" not in data:
-        raise DataError(path, "not a training run's metrics.json (no history)", "pass a run folder")
+    if not isinstance(data, dict):
+        raise DataError(
+            path, "not a training run's metrics.json (not a JSON object)", "pass a run folder"
+        )
     return data  # type: ignore[return-value]
 
 
