@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from placecell.cli.app import app
-from placecell.cli.options import SplitUnit
+from placecell.cli.options import Protocol, SplitUnit
 
 
 class IndexKind(str, Enum):
@@ -21,11 +21,6 @@ class IndexKind(str, Enum):
 class Method(str, Enum):
     model = "model"
     scan_context = "scan-context"
-
-
-class Protocol(str, Enum):
-    paper = "paper"
-    lcpr = "lcpr"
 
 
 class Aggregation(str, Enum):
@@ -71,11 +66,15 @@ def _scan_context(
     from placecell.places.protocols import make_split
 
     dataset = open_dataset(dataroot)
-    split = make_split(dataset.records, protocol, cell_size, split_unit)
+    try:
+        split = make_split(dataset.records, protocol, cell_size, split_unit)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     out_dir = (
         out if out is not None else home() / "runs" / f"scan-context-{datetime.now():%Y%m%d-%H%M%S}"
     )
-    return evaluate_scan_context(dataset, split, Config().eval, out_dir, workers=workers)
+    cfg_eval = Config.model_validate({"data": {"protocol": protocol}}).eval  # its defaults
+    return evaluate_scan_context(dataset, split, cfg_eval, out_dir, workers=workers)
 
 
 def _ensemble(
@@ -197,6 +196,11 @@ def evaluate(
 
     from placecell.evaluation.evaluate import evaluate_checkpoint
 
+    if protocol is Protocol.holdout:
+        raise typer.BadParameter(
+            "the holdout split is set by --holdout-map MAP (with --ensemble), "
+            "not by --protocol holdout"
+        )
     if holdout_map is not None and ensemble is None:
         raise typer.BadParameter(
             "--holdout-map applies to --ensemble; a single run is scored on its own split"

@@ -9,3 +9,12 @@ class SplitUnit(str, Enum):
 
     keyframe = "keyframe"
     scene = "scene"
+
+
+class Protocol(str, Enum):
+    """Which scans train, form the database or are queries (see Protocols and metrics)."""
+
+    paper = "paper"
+    lcpr = "lcpr"
+    autoplace = "autoplace"
+    holdout = "holdout"

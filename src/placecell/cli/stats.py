@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
 
 import typer
 
 from placecell.cli.app import app
-from placecell.cli.options import SplitUnit
+from placecell.cli.options import Protocol, SplitUnit
 from placecell.places.protocols import Split
-
-
-class ProtocolName(str, Enum):
-    paper = "paper"
-    lcpr = "lcpr"
-    holdout = "holdout"
 
 
 @app.command(
@@ -27,8 +20,8 @@ def stats(
     dataroot: Path = typer.Option(
         ..., "--dataroot", help="Dataset root (nuScenes dataroot, KITTI odometry or a scan folder)."
     ),
-    protocol: ProtocolName = typer.Option(
-        ProtocolName.paper,
+    protocol: Protocol = typer.Option(
+        Protocol.paper,
         help="Split protocol: which scans train, form the database or are queries.",
     ),
     split_unit: SplitUnit = typer.Option(

@@ -90,7 +90,7 @@ class DataConfig(_Section):
     """Which dataset and which protocol."""
 
     dataroot: Path = Path("worlds/small/nuscenes")
-    protocol: Literal["paper", "lcpr", "holdout"] = "paper"
+    protocol: Literal["paper", "lcpr", "autoplace", "holdout"] = "paper"
     split_unit: Literal["keyframe", "scene"] = "keyframe"
     cell_size: float = Field(1.0, gt=0, description="grid cell size h in metres")
     holdout_map: str | None = None
@@ -195,7 +195,11 @@ class EvalConfig(_Section):
     ks: list[int] = Field(default_factory=lambda: [1, 5, 10])
     decimation_seed: int = 0
     batch_size: int = Field(64, ge=1)
-    distance: Literal["cell", "pose"] = "cell"
+    distance: Literal["cell", "pose"] = Field(
+        "cell",
+        description="cell: the retrieved cell's centre (the paper); pose: the exact pose "
+        "(the default under data.protocol=autoplace)",
+    )
     percent_of: Literal["classes", "database", "queries"] = "classes"
 
 
@@ -220,6 +224,9 @@ class Config(_Section):
 
     @model_validator(mode="after")
     def _sections_fit(self) -> Config:
+        if self.data.protocol == "autoplace" and "distance" not in self.eval.model_fields_set:
+            # AutoPlace scores by exact pose: its queries have no cell of their own to share
+            self.eval.distance = "pose"
         if self.train.head == "full" and self.train.extra_classes:
             raise ValueError(
                 f"train.extra_classes={self.train.extra_classes} pads the sampled head only; "

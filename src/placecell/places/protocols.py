@@ -6,6 +6,10 @@
   a training scan on its own map (N′ in Table 1).
 * ``lcpr`` — LCPR / AutoPlace: per map, a greedy database of frames more than 1 m apart, all other
   frames are queries, matched when a database frame lies within 9 m.
+* ``autoplace`` — AutoPlace's time split (``preprocess/split.py``): per map, the scans of the
+  earlier ⌊0.7·D⌋ of its D dates train, and a greedy 1 m subset of them is the database; the
+  keyframes of the later dates are the queries (trainval as val, v1.0-test as test), matched when
+  a database frame lies within 9 m. Score it by exact pose (``eval.distance=pose``) at 9 m.
 * ``holdout`` — train on the other maps; the held-out map's trainval keyframes, split by time with
   the same 90/10 rule, give its database (earlier) and queries (later): out-of-domain retrieval.
 
@@ -34,11 +38,13 @@ from placecell.data.base import ScanRecord
 from placecell.errors import DataError
 from placecell.places.labels import ClassSpace
 
-PROTOCOLS = ("paper", "lcpr", "holdout")
+PROTOCOLS = ("paper", "lcpr", "autoplace", "holdout")
 SPLIT_UNITS = ("keyframe", "scene")
 TRAIN_FRACTION_NUM, TRAIN_FRACTION_DEN = 9, 10  # 90 %, in integers so that ⌊0.9·N⌋ is exact
 LCPR_DB_SPACING = 1.0  # metres: a frame joins the database if no database frame is within this
 LCPR_QUERY_RADIUS = 9.0  # metres: a query is kept if a database frame is closer than this
+AUTOPLACE_DATES_NUM, AUTOPLACE_DATES_DEN = 7, 10  # the earlier ⌊0.7·D⌋ dates form the database
+DAY_US = 86_400 * 1_000_000  # a date is a UTC calendar day of the microsecond timestamps
 
 
 @dataclass
@@ -131,6 +137,12 @@ def make_split(
             [r for m in maps.values() for r in m.train], cell_size, map_names
         )
         return Split(protocol, cell_size, split_unit, _LCPR_TEXT, maps, classes)
+    if protocol == "autoplace":
+        maps = {name: autoplace_map_split(name, recs) for name, recs in by_map.items()}
+        classes = ClassSpace.from_records(
+            [r for m in maps.values() for r in m.train], cell_size, map_names
+        )
+        return Split(protocol, cell_size, split_unit, _AUTOPLACE_TEXT, maps, classes)
     if protocol == "holdout":
         if holdout_map not in by_map:
             raise ValueError(f"holdout needs holdout_map, one of {map_names}; got {holdout_map!r}")
@@ -244,6 +256,53 @@ def lcpr_map_split(
     )
 
 
+def date_cut(records: Sequence[ScanRecord]) -> int:
+    """The first query date (a day number) of AutoPlace's split: the earlier ⌊0.7·D⌋ of the D
+    dates (at least one, and at least one left for the queries) form the database."""
+    days = np.unique(np.fromiter((r.timestamp // DAY_US for r in records), np.int64, len(records)))
+    if len(days) < 2:
+        where = records[0].map_name if records else "the dataset"
+        raise ValueError(
+            f"autoplace splits by date, but map {where!r} has scans on {len(days)} date(s); "
+            "use protocol lcpr (a spatial split) or paper (a 90/10 time split)"
+        )
+    n_db = min(max(len(days) * AUTOPLACE_DATES_NUM // AUTOPLACE_DATES_DEN, 1), len(days) - 1)
+    return int(days[n_db])
+
+
+def autoplace_map_split(
+    name: str,
+    recs: Sequence[ScanRecord],
+    spacing: float = LCPR_DB_SPACING,
+    radius: float = LCPR_QUERY_RADIUS,
+) -> MapSplit:
+    """One map under AutoPlace's time split; ``recs`` in time order, every version.
+
+    The earlier dates' scans train (AutoPlace's database + training queries); the database is
+    their greedy ``spacing`` subset (:func:`greedy_database`). The later dates' keyframes are the
+    queries, kept when a database frame is closer than ``radius``. AutoPlace also drops the
+    frames at scene edges, which its sequence models need; single scans do not.
+    """
+    cut = date_cut(recs)
+    early = [r for r in recs if r.timestamp // DAY_US < cut]
+    late = [r for r in recs if r.timestamp // DAY_US >= cut]
+    in_db = greedy_database(_xy(early), spacing)
+    ms = MapSplit(
+        name,
+        train=early,
+        val=[r for r in late if r.split != "test"],
+        test=[r for r in late if r.split == "test"],
+        database=[r for r, k in zip(early, in_db) if k],
+    )
+    tree = cKDTree(_xy(ms.database))
+    for which in ("val", "test"):
+        queries = getattr(ms, which)
+        dist = tree.query(_xy(queries), k=1)[0] if queries else np.zeros(0)
+        setattr(ms, f"{which}_matched", [q for q, d in zip(queries, dist) if d < radius])
+        setattr(ms, f"{which}_unmatched", [q for q, d in zip(queries, dist) if not d < radius])
+    return ms
+
+
 def _match_by_cell(ms: MapSplit, cell_size: float) -> None:
     """Fill the matched/unmatched lists: a query is matched if its cell holds a database scan."""
     db_cells = ClassSpace.from_records(ms.database, cell_size, [ms.map_name])
@@ -304,6 +363,12 @@ _LCPR_TEXT = (
     "if a database frame is closer than 9 m (with a database drawn from every frame, each query is "
     "within 1 m of one, so the filter keeps all). Training scans = database. "
     "The split unit is not used."
+)
+_AUTOPLACE_TEXT = (
+    "autoplace protocol (AutoPlace's time split): per map, the scans of the earlier 70 % of its "
+    "dates train, and a frame of theirs joins the database unless a database frame is within "
+    "1 m; the keyframes of the later dates are the queries (trainval: val, v1.0-test: test), kept "
+    "if a database frame is closer than 9 m. The split unit is not used."
 )
 _HOLDOUT_TEXT = (
     "holdout protocol: map {map} is held out (out-of-domain, no training scans); its trainval "
