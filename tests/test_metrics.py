@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from placecell.evaluation import metrics as M
+from placecell.evaluation.pr import f1_max, pr_curve
 from placecell.evaluation.retrievals_csv import read_csv, write_csv
 
 
@@ -152,15 +153,15 @@ def test_f1max_on_a_hand_case():
     # top-1 scores and whether the top-1 lies within R; 4 queries have a positive within R
     score = np.array([0.9, 0.8, 0.7, 0.6, 0.5])
     correct = np.array([True, False, True, True, False])
-    curve = M.pr_curve(score, correct, num_positives=4)
+    curve = pr_curve(score, correct, num_positives=4)
     assert curve["thresholds"].tolist() == pytest.approx([0.9, 0.8, 0.7, 0.6, 0.5])
     assert curve["precision"].tolist() == pytest.approx([1.0, 0.5, 2 / 3, 0.75, 0.6])
     assert curve["recall"].tolist() == pytest.approx([0.25, 0.25, 0.5, 0.75, 0.75])
-    best = M.f1_max(score, correct, num_positives=4)
+    best = f1_max(score, correct, num_positives=4)
     assert best["f1max"] == pytest.approx(0.75)  # at τ = 0.6: P = R = 0.75
     assert best["threshold"] == pytest.approx(0.6)
     # ties at one score are accepted together; NaN scores are never accepted
-    tied = M.pr_curve(np.array([0.5, 0.5, np.nan]), np.array([True, False, True]), num_positives=2)
+    tied = pr_curve(np.array([0.5, 0.5, np.nan]), np.array([True, False, True]), num_positives=2)
     assert tied["precision"].tolist() == [0.5] and tied["recall"].tolist() == [0.5]
 
 
@@ -219,7 +220,7 @@ def test_csv_round_trip_reproduces_every_metric():
 
 def test_precision_recall_counts_at_f1max_are_the_definition():
     # 5 queries, all with a positive within R; top-1 correct for the 1st, 2nd and 4th by score
-    best = M.f1_max(
+    best = f1_max(
         np.array([0.9, 0.8, 0.7, 0.6, 0.5]),
         np.array([True, True, False, True, False]),
         num_positives=5,
@@ -227,7 +228,7 @@ def test_precision_recall_counts_at_f1max_are_the_definition():
     assert (best["positives"], best["accepted"], best["true_positives"]) == (5, 4, 3)  # τ = 0.6
     assert best["precision"] == pytest.approx(3 / 4) and best["recall"] == pytest.approx(3 / 5)
     assert best["f1max"] == pytest.approx(2 * 0.75 * 0.6 / 1.35) and best["threshold"] == 0.6
-    none = M.f1_max(np.array([0.9]), np.array([False]), num_positives=0)
+    none = f1_max(np.array([0.9]), np.array([False]), num_positives=0)
     assert math.isnan(none["f1max"]) and none["positives"] == 0 and none["accepted"] == 0
 
 

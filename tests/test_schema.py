@@ -57,10 +57,10 @@ def test_a_wrong_file_is_refused_with_what_to_do(tmp_path: Path) -> None:
         schema.read_evaluation(tmp_path)
     assert read_training_metrics(tmp_path)["kind"] == "train"
     (tmp_path / "metrics.json").write_text("[1, 2]")
-    with pytest.raises(DataError, match="not a JSON object"):
+    with pytest.raises(DataError, match="not a metrics object"):
         read_training_metrics(tmp_path)
     (tmp_path / "metrics.json").write_text("{torn")
-    with pytest.raises(DataError, match="cannot read the evaluation"):
+    with pytest.raises(DataError, match="cannot read the metrics file"):
         schema.read_evaluation(tmp_path / "metrics.json")
-    with pytest.raises(DataError, match="cannot read the run's metrics"):
+    with pytest.raises(DataError, match="cannot read the metrics file.*train the run again"):
         read_training_metrics(tmp_path)

@@ -29,7 +29,7 @@ def test_cells_are_formatted_and_pipes_escaped() -> None:
     assert lines == ["| a | b |", "|---|---:|", "| x\\|y | – |", "| 1,234 | 0.123 |"]
     assert markdown_table(["a"], [["x|y"]], cell=str, escape=False)[-1] == "| x|y |"
     assert fmt(None, missing="") == "" and fmt(1234, thousands=False) == "1234"
-    assert fmt(float("inf")) == "–" and fmt(True) == "True"
+    assert fmt(float("inf")) == "–" and fmt(True) == "1"  # a bool prints as the int it is
     with pytest.raises(ValueError, match="2 codes for 1 columns"):
         markdown_table(["a"], [], align="lr")
 

@@ -6,7 +6,7 @@ arguments, for the scale benchmarks beside it::
     .venv/bin/python bench/scale/bench_head_recall.py --dataroot worlds/bench --seeds 2
 """
 
-from placecell.studies.head_recall import main
+from placecell.studies.head_recall import run_script
 
 if __name__ == "__main__":
-    main()
+    run_script()

@@ -27,8 +27,6 @@ def fmt(v: Any, *, missing: str = MISSING, digits: int = 3, thousands: bool = Tr
     ``missing``."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return missing
-    if isinstance(v, bool):
-        return str(v)
     if isinstance(v, float):
         return f"{v:.{digits}f}"
     if isinstance(v, int):
@@ -57,7 +55,8 @@ def markdown_table(
         if len(codes) != len(columns):
             raise ValueError(f"align gives {len(codes)} codes for {len(columns)} columns")
         marks = ["---:" if a == "r" else "---" for a in codes]
-    out = ["| " + " | ".join(columns) + " |", "|" + "|".join(marks) + "|"]
+    header = "|" + "|".join(f" {c} " if c else " " for c in columns) + "|"  # "| |" when blank
+    out = [header, "|" + "|".join(marks) + "|"]
     for row in rows:
         texts = [cell(v) for v in row]
         if escape:
@@ -77,6 +76,11 @@ PAPER_MAP_ORDER = (
 def map_order(name: str) -> tuple[int, str]:
     """Sort key: the paper's column order for the nuScenes maps, then any other map by name."""
     return (PAPER_MAP_ORDER.index(name) if name in PAPER_MAP_ORDER else len(PAPER_MAP_ORDER), name)
+
+
+def plain(v: Any) -> str:
+    """:func:`fmt` for the study tables: an empty cell for no value, integers without separators."""
+    return fmt(v, missing="", thousands=False)
 
 
 def duration(seconds: float | None) -> str | None:

@@ -163,7 +163,7 @@ def quality(
     from placecell.studies import provenance
     from placecell.studies.quality import run_quality, table_rows
 
-    cfg = load_config(config, [f"data.dataroot={dataroot}", *(overrides or [])])
+    cfg = load_config(config, [f"data.dataroot={Path(dataroot).resolve()}", *(overrides or [])])
     out = out or home() / "runs" / f"quality-{_stamp()}"
     result = run_quality(cfg, out, command=provenance.command_line())
     for qset in result["tables"]:
@@ -189,6 +189,7 @@ def head_recall(ctx: typer.Context) -> None:
 
     Example: placecell bench head-recall --dataroot worlds/small --seeds 2 train.epochs=1
     """
+    from placecell.studies import provenance
     from placecell.studies.head_recall import main
 
-    main(list(ctx.args))
+    main(list(ctx.args), command=provenance.command_line())

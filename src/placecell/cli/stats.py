@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from placecell.cli.app import app
 from placecell.cli.options import Protocol, SplitUnit
-from placecell.places.protocols import Split
+
+if TYPE_CHECKING:
+    from placecell.places.protocols import Split
 
 
 @app.command(

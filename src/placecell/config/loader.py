@@ -72,12 +72,12 @@ def _home_paths(cfg: Config) -> Config:
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise ConfigError(
-            path, "config file not found", "pass an existing file or a preset name, e.g. lite"
-        )
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(
+            path, f"cannot read the config file ({exc.strerror})", "check the path"
+        ) from None
     except yaml.YAMLError as exc:
         raise ConfigError(
             path, f"not valid YAML: {exc}".replace("\n", " "), "fix the syntax"

@@ -46,7 +46,8 @@ class AugmentConfig(BaseModel):
 
 
 class LossConfig(BaseModel):
-    """Loss settings; the margin type follows ``model.head`` (see :func:`build_loss`)."""
+    """Loss settings; the margin type follows ``model.head``
+    (see :func:`placecell.losses.build_loss`)."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -18,14 +18,12 @@ from pathlib import Path
 from placecell.data import folder, kitti, nuscenes, oxford, points
 from placecell.data.base import Dataset, ProblemLog, ScanProblem, ScanRecord, problem_summary
 from placecell.data.points import MIN_POINTS, load_points
-from placecell.errors import DataError, ScanError
+from placecell.errors import DataError
 
 __all__ = [
     "MIN_POINTS",
-    "DataError",
     "Dataset",
     "ProblemLog",
-    "ScanError",
     "ScanProblem",
     "ScanRecord",
     "load_points",

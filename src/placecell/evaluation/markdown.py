@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from placecell.evaluation import metrics as M
 from placecell.evaluation.schema import (
     CHANCE_1,
     F1MAX,
@@ -27,7 +26,7 @@ HEADLINE_RADIUS = 18.0  # the paper's (LCPR's) radius
 
 def headline_radius(radii: list[float]) -> str:
     """The radius key of the paper's tables: 18 m when reported, else the largest."""
-    return M.radius_key(HEADLINE_RADIUS if HEADLINE_RADIUS in radii else max(radii))
+    return radius_key(HEADLINE_RADIUS if HEADLINE_RADIUS in radii else max(radii))
 
 
 def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[list[Any]]]:
@@ -35,7 +34,7 @@ def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[li
     Recall@1 %."""
     m = result["metrics"]
     pk = PERCENT_KEYS[result.get("percent_of", "classes")]
-    radii = [M.radius_key(r) for r in m["radii"]]
+    radii = [radius_key(r) for r in m["radii"]]
     hk = headline_radius(m["radii"])
     cols = [
         "map",

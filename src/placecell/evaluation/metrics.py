@@ -3,7 +3,7 @@
 Everything here is computed from a :class:`Retrievals` table alone (query positions, the top-K
 retrieved database scans with their cell centres, exact poses and scores, and per-query counts
 of database scans within each radius), so anyone can recompute every number from
-``retrievals.csv`` (:mod:`placecell.evaluation.evaluate` writes and reads it).
+``retrievals.csv`` (:mod:`placecell.evaluation.retrievals_csv` writes and reads it).
 
 Definitions:
 
@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import gammaln
 
-from placecell.evaluation.pr import f1_max, pr_curve  # noqa: F401 - pr_curve re-exported (M.pr_curve)
+from placecell.evaluation.pr import f1_max
 from placecell.evaluation.schema import (
     MEAN_FIELDS,
     MapMetrics,
@@ -228,9 +228,9 @@ class Retrievals:
     def top1_pr_inputs(
         self, radius: float, distance: str = "cell"
     ) -> tuple[np.ndarray, np.ndarray, int]:
-        """What :func:`pr_curve` / :func:`f1_max` take at one evaluated radius: top-1 scores,
-        whether each top-1 lies within it, and the positives (queries with a database scan within
-        it)."""
+        """What :func:`~placecell.evaluation.pr.pr_curve` / :func:`~placecell.evaluation.pr.f1_max`
+        take at one evaluated radius: top-1 scores, whether each top-1 lies within it, and the
+        positives (queries with a database scan within it)."""
         j = list(self.radii).index(radius)
         top1 = self.score[:, 0] if len(self) else np.zeros(0)
         return (

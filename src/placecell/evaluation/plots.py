@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from placecell.evaluation import metrics as M
+from placecell.evaluation.pr import f1_max, pr_curve
 from placecell.runs import atomic_write_bytes
 
 
@@ -105,7 +106,7 @@ def precision_recall(
     plt, fig, ax = _figure()
     for name, sub in _by_map(ret, matched_only=False):
         inputs = sub.top1_pr_inputs(radius, distance)
-        curve, best = M.pr_curve(*inputs), M.f1_max(*inputs)
+        curve, best = pr_curve(*inputs), f1_max(*inputs)
         ax.plot(
             curve["recall"],
             curve["precision"],

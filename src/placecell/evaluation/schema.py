@@ -131,26 +131,36 @@ class Evaluation(TypedDict, total=False):
     problems: dict[str, Any]
     metrics: Metrics
     out_dir: str
-    checkpoint: str
+    checkpoint: dict[str, Any]  # path and epoch of the scored checkpoint
+    checkpoints: list[str]  # an ensemble's members
+    ensemble: dict[str, Any]
+    scan_context: dict[str, Any]
     files: dict[str, Any]
 
 
-def read_evaluation(path: Path | str) -> Evaluation:
-    """An evaluation's ``metrics.json`` (or the folder holding it), checked for its metrics."""
+def read_evaluation(path: Path | str, hint: str = "evaluate the run again") -> Evaluation:
+    """An evaluation's ``metrics.json`` (or the folder holding it), checked for its metrics;
+    ``hint`` is what the error tells the user to do."""
     path = Path(path)
     if path.is_dir():
         path = path / "metrics.json"
+    data = read_metrics_file(path, hint)
+    if "sets" not in (data.get("metrics") or {}):
+        raise DataError(path, "not an evaluation's metrics.json (no metrics.sets)", hint)
+    return data  # type: ignore[return-value]
+
+
+def read_metrics_file(path: Path, hint: str) -> dict[str, Any]:
+    """A metrics JSON object; a torn or foreign file is a clear error naming it."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise DataError(
-            path, f"cannot read the evaluation ({exc})", "run placecell evaluate"
+            path, f"cannot read the metrics file ({type(exc).__name__}: {exc})", hint
         ) from None
-    if not isinstance(data, dict) or "sets" not in (data.get("metrics") or {}):
-        raise DataError(
-            path, "not an evaluation's metrics.json (no metrics.sets)", "run placecell evaluate"
-        )
-    return data  # type: ignore[return-value]
+    if not isinstance(data, dict):
+        raise DataError(path, "not a metrics object", hint)
+    return data
 
 
 def query_set(ev: Evaluation, name: str) -> SetMetrics | None:

@@ -1,9 +1,10 @@
 """Models: PointNet++ or range-image encoder, decoders and the place model built from a
-:class:`ModelConfig`.
+:class:`~placecell.config.ModelConfig`.
 
 Example::
 
     >>> import torch
+    >>> from placecell.config import ModelConfig
     >>> model = build_model(ModelConfig(preset="lite"), num_classes=10, seed=0)
     >>> emb, logits = model(torch.randn(2, 600, 5) * 10)
     >>> emb.shape, logits.shape
@@ -17,22 +18,18 @@ from __future__ import annotations
 
 import torch
 
-from placecell.config.model import PRESETS, ModelConfig, RangeImageConfig, SetAbstractionConfig
+from placecell.config.model import ModelConfig
 from placecell.models.decoders import LinearHead, NormalizedHead
 from placecell.models.place_model import PlaceModel
 from placecell.models.pointnet2 import PointNet2Encoder
 from placecell.models.range_image import RangeImageEncoder
 
 __all__ = [
-    "PRESETS",
     "LinearHead",
-    "ModelConfig",
     "NormalizedHead",
     "PlaceModel",
     "PointNet2Encoder",
-    "RangeImageConfig",
     "RangeImageEncoder",
-    "SetAbstractionConfig",
     "build_encoder",
     "build_model",
     "count_parameters",

@@ -15,7 +15,7 @@ and for embedding (:mod:`placecell.evaluation.embed`) alike, so both see the sam
 
 >>> import numpy as np
 >>> from placecell.augment import AugmentConfig
->>> from placecell.models import ModelConfig
+>>> from placecell.config import ModelConfig
 >>> view = make_view(ModelConfig(encoder="range_image"), AugmentConfig(decimation=1))
 >>> scan = np.random.default_rng(0).normal(0, 20, (5000, 5)).astype(np.float32)
 >>> view.eval(scan, "token", 0).shape, view.train(scan, np.random.default_rng(1)).shape
@@ -104,5 +104,6 @@ def make_view(model: ModelConfig | None, augment: AugmentConfig) -> ScanView:
 
 
 def model_view(model: torch.nn.Module, augment: AugmentConfig) -> ScanView:
-    """The view of a built model (:attr:`PlaceModel.spec`), for embedding with any model object."""
+    """The view of a built model (its :attr:`~placecell.models.place_model.PlaceModel.spec`), for
+    embedding with any model object."""
     return make_view(getattr(model, "spec", None), augment)

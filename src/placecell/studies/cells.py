@@ -42,10 +42,10 @@ from placecell.config import Config
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation.retrievals_csv import read_csv
-from placecell.evaluation.schema import RECALL_1, read_evaluation, recall_key
+from placecell.evaluation.schema import RECALL_1, radius_key, read_evaluation, recall_key
 from placecell.studies import provenance
 from placecell.studies.cells_report import write_cells
-from placecell.studies.runner import EVAL_FOLDER, read_json
+from placecell.studies.runner import EVAL_FOLDER, REDO_HINT, read_json
 from placecell.studies.sweep import point_configs, point_entry, run_grid
 from placecell.tables import map_order
 from placecell.training.logbook import read_training_metrics
@@ -179,7 +179,7 @@ def score_run(csv_path: Path, query_set: str, radii: Sequence[float] = RADII) ->
     cell = M.summarize(sub, n_cls, "cell", (1,))["sets"][query_set]
     out: dict[str, Any] = {"pose": {}, "cell": {}}
     for r in radii:
-        rk = M.radius_key(r)
+        rk = radius_key(r)
         eligible = sub.positives("pose")[:, list(sub.radii).index(r)] > 0
         pose = M.summarize(replace(sub, matched=eligible), n_cls, "pose", (1,))["sets"][query_set]
         out["pose"][rk] = _pick(pose, rk, (RECALL_1, recall_key("1%db")))
@@ -189,7 +189,7 @@ def score_run(csv_path: Path, query_set: str, radii: Sequence[float] = RADII) ->
 
 def _pick(s: dict[str, Any], rk: str, keys: Sequence[str]) -> dict[str, Any]:
     """``{"n_queries": {map, "mean"}, key: {map, "mean"}}`` from one set of
-    :func:`metrics.summarize`."""
+    :func:`placecell.evaluation.metrics.summarize`."""
     rows = {**s["maps"], "mean": s["mean"]}
     got = {"n_queries": {m: mm["n_queries"] for m, mm in rows.items()}}
     for key in keys:
@@ -268,7 +268,7 @@ def collect(
         if run is not None:
             entry["train_s"] = train_seconds(run.metrics_json, entry.get("training") or {})
             ev_path = run.root / EVAL_FOLDER / "metrics.json"
-            ev = read_evaluation(ev_path)
+            ev = read_evaluation(ev_path, REDO_HINT)
             entry.update(
                 eval_file=str(ev_path),
                 retrievals_file=str(run.root / EVAL_FOLDER / "retrievals.csv"),
@@ -293,5 +293,5 @@ def collect(
 def train_seconds(metrics_json: Path, training: dict[str, Any]) -> float | None:
     """The training loop's wall time: metrics.json's ``train_seconds`` (partial epochs and resumes
     included), else the sum of its epochs' times."""
-    got = read_training_metrics(metrics_json).get("train_seconds")
+    got = read_training_metrics(metrics_json, REDO_HINT).get("train_seconds")
     return float(got) if got is not None else training.get("train_s")

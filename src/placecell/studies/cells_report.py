@@ -11,7 +11,7 @@ import numpy as np
 from placecell.evaluation.schema import RECALL_1, recall_key
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.tables import duration, fmt, markdown_table
+from placecell.tables import duration, markdown_table, plain
 
 CAPTION = (
     "R@1 / R@1 %: exact-pose distance from the query to the retrieved database scan; at "
@@ -103,17 +103,13 @@ def render_markdown(result: dict[str, Any]) -> str:
         "- numbers recomputed from each run's `eval-last/retrievals.csv`; updated "
         f"{result['updated']}",
         "",
-        *markdown_table(columns, rows, align=_align, cell=_cell),
+        *markdown_table(columns, rows, align=_align, cell=plain),
     ]
     return "\n".join(lines) + "\n"
 
 
 def _align(column: str) -> str:
     return "l" if column in ("matched queries", "metric", "status") else "r"
-
-
-def _cell(v: Any) -> str:
-    return fmt(v, missing="", thousands=False)
 
 
 def plot(result: dict[str, Any], path: Path) -> Path:

@@ -47,6 +47,7 @@ from placecell.studies.compare_measure import LATENCY_FILE, evaluate_snapshots, 
 from placecell.studies.compare_report import write_compare
 from placecell.studies.runner import (
     EVAL_FOLDER,
+    REDO_HINT,
     StudyRun,
     ensure_run,
     eval_device,
@@ -168,7 +169,7 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
     path = run.root / PLAN_FILE
     if path.is_file():
         return int(read_json(path)["snapshot_every"])
-    metrics = read_training_metrics(run.metrics_json)
+    metrics = read_training_metrics(run.metrics_json, REDO_HINT)
     planned = cfg.train.epochs * int(metrics["steps_per_epoch"])
     if cfg.train.max_steps:
         planned = min(planned, cfg.train.max_steps)
@@ -320,7 +321,7 @@ def run_compare(
         def job(point: ComparePoint = point, cfg: Config = cfg) -> None:
             done = ensure_point(cfg, out, point.name, snapshots)
             actions[point.name] = done.action
-            steps = read_training_metrics(done.run_dir)["steps"]
+            steps = read_training_metrics(done.run_dir, REDO_HINT)["steps"]
             if snapshot_evals:
                 evaluate_snapshots(
                     done.run_dir,

@@ -45,6 +45,7 @@ from placecell.studies.compare_measure import (
 )
 from placecell.studies.runner import (
     EVAL_FOLDER,
+    REDO_HINT,
     evaluated,
     run_folders,
     training_numbers,
@@ -102,7 +103,7 @@ def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
 def eval_numbers(path: Path) -> dict[str, Any]:
     """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every
     radius."""
-    ev = read_evaluation(path)
+    ev = read_evaluation(path, REDO_HINT)
     s = query_set(ev, QUERY_SET) or {"maps": {}, "mean": {}}
     pk = PERCENT_KEYS[ev.get("percent_of", "classes")]
     rows = groups(s)

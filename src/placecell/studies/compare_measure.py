@@ -8,8 +8,8 @@ latency, radius curve.
   snapshot, the model of ``last.pt``, is read from the run's full evaluation instead);
 * :func:`time_to_fraction` reads the curve: the training seconds of the first snapshot whose
   Recall@1 reaches a fraction of the final one;
-* :func:`measure_latency` times single queries through the real path (load the scan, its eval view,
-  embed or describe it, search the map's index) on a few hundred val queries;
+* the latency (:mod:`placecell.studies.compare_latency`) times single queries through the real
+  path (load the scan, its eval view, embed or describe it, search the map's index);
 * :func:`radius_curve` recomputes Recall@1 at any radius from an evaluation's ``retrievals.csv``;
   :func:`pooled_pr_curve` the precision–recall curve of its top-1 over all queries of all maps, and
   :func:`novelty_bands` how the top-1 fares by the distance from the query to the database.
@@ -35,9 +35,11 @@ from placecell.console import track
 from placecell.errors import DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation import schema
+from placecell.evaluation.pr import f1_max, pr_curve
 from placecell.evaluation.retrievals_csv import read_csv
 from placecell.evaluation.schema import RECALL_1, query_set, radius_key, read_evaluation
 from placecell.runs import atomic_write_json
+from placecell.studies.runner import REDO_HINT
 
 SNAPSHOT_EVALS = "eval-snapshots"
 LATENCY_FILE = "latency.json"
@@ -82,7 +84,7 @@ def is_fresh(result: Path, source: Path) -> bool:
 def _from_full_eval(path: Path, radii: Sequence[float]) -> dict[str, Any]:
     """The curve point of the final model from its full evaluation (the same matched val queries and
     MAR)."""
-    val = query_set(read_evaluation(path), "val")
+    val = query_set(read_evaluation(path, REDO_HINT), "val")
     if val is None:
         raise DataError(path, "the evaluation has no val queries", "evaluate the run again")
     get = lambda mm: {radius_key(r): schema.value(mm, r, RECALL_1) for r in radii}  # noqa: E731
@@ -153,9 +155,9 @@ def evaluate_snapshots(
                     {
                         **_point(snap),
                         "n_queries": got["n_queries"],
-                        RECALL_1: {M.radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
+                        RECALL_1: {radius_key(r): got[f"recall@1/{r:g}m"] for r in radii},
                         "maps": {
-                            m: {M.radius_key(r): got[f"{m}/recall@1/{r:g}m"] for r in radii}
+                            m: {radius_key(r): got[f"{m}/recall@1/{r:g}m"] for r in radii}
                             for m in {k.split("/")[0] for k in got if k.count("/") == 2}
                         },
                     }
@@ -284,7 +286,7 @@ def pooled_pr_curve(csv_path: Path, radius: float, query_set: str = "val") -> di
     """
     sub, meta = _read_set(csv_path, query_set)
     inputs = sub.top1_pr_inputs(radius, meta["distance"])
-    curve, best = M.pr_curve(*inputs), M.f1_max(*inputs)
+    curve, best = pr_curve(*inputs), f1_max(*inputs)
     return {
         "radius": float(radius),
         "distance": meta["distance"],

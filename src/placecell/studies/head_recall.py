@@ -30,12 +30,19 @@ from pathlib import Path
 from statistics import mean, stdev
 from typing import Any
 
-from placecell.errors import ConfigError, DataError
-from placecell.evaluation import metrics as M
-from placecell.evaluation.schema import PERCENT_KEYS, RECALL_1
+from placecell.errors import ConfigError, DataError, PlacecellError
+from placecell.evaluation import schema
+from placecell.evaluation.schema import (
+    PERCENT_KEYS,
+    RECALL_1,
+    radius_key,
+    read_evaluation,
+    recall_key,
+)
 from placecell.runs import atomic_write_json
 from placecell.studies import provenance
-from placecell.studies.runner import read_json, training_numbers
+from placecell.studies.runner import REDO_HINT, read_json, training_numbers
+from placecell.training.logbook import read_training_metrics
 
 RADII = (2.0, 9.0, 18.0)
 KEYS = (RECALL_1, "recall@1%")
@@ -98,28 +105,28 @@ def full_head_bytes(run_dir: Path, num_classes: int) -> float:
 
 def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) -> dict[str, Any]:
     """One run's row: recalls at RADII (mean over maps), training cost, head bytes per class."""
-    ev = read_json(eval_json)
-    sets = ev["metrics"]["sets"]
-    if query_set not in sets:
+    ev = read_evaluation(eval_json, REDO_HINT)
+    s = schema.query_set(ev, query_set)
+    if s is None:
         raise DataError(
             eval_json,
-            f"the evaluation has no {query_set!r} queries (it has {', '.join(sets)})",
+            f"the evaluation has no {query_set!r} queries "
+            f"(it has {', '.join(ev['metrics']['sets'])})",
             "pick --query-set val or test",
         )
     pk = PERCENT_KEYS[ev.get("percent_of", "classes")]
-    got = sets[query_set]["mean"]["radii"]
-    missing = [r for r in RADII if M.radius_key(r) not in got]
+    mean = s["mean"]
+    missing = [r for r in RADII if schema.value(mean, r, RECALL_1) is None]
     if missing:
         raise DataError(
             eval_json, f"the evaluation has no radius {missing} m", "keep 2, 9 and 18 in eval.radii"
         )
     tr = training_numbers(run_dir)
-    head = read_json(run_dir / "metrics.json").get("head", {})
+    run_metrics = read_training_metrics(run_dir, REDO_HINT)
+    head = run_metrics.get("head", {})
     rate = tr["samples_per_s"]
     if rate is None and tr["train_s"]:  # stopped inside its first epoch: no epoch history
-        rate = (
-            tr["steps"] * read_json(run_dir / "metrics.json").get("batch_size", 0) / tr["train_s"]
-        )
+        rate = tr["steps"] * run_metrics.get("batch_size", 0) / tr["train_s"]
     return {
         "head": point.head,
         "sample_rate": point.rate,
@@ -129,8 +136,8 @@ def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) ->
         "status": tr["status"],
         "steps": tr["steps"],
         "num_classes": tr["num_classes"],
-        "recall@1": {M.radius_key(r): got[M.radius_key(r)]["recall@1"] for r in RADII},
-        "recall@1%": {M.radius_key(r): got[M.radius_key(r)][f"recall@{pk}"] for r in RADII},
+        RECALL_1: {radius_key(r): schema.value(mean, r, RECALL_1) for r in RADII},
+        "recall@1%": {radius_key(r): schema.value(mean, r, recall_key(pk)) for r in RADII},
         "train_s": tr["train_s"],
         "samples_per_s": rate,
         "head_bytes_per_class": head.get("state_bytes_per_class")
@@ -172,7 +179,7 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     """A row per run; per head the mean and the seed σ;
     then sampled − full and the seed σs in points."""
     radii, per_head, diff = (
-        [M.radius_key(r) for r in RADII],
+        [radius_key(r) for r in RADII],
         result["per_head"],
         result["difference_points"],
     )
@@ -236,7 +243,7 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     return columns, rows
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
+def main(argv: list[str] | None = None, command: str | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(
         prog="placecell bench head-recall", description=__doc__.splitlines()[0]
     )
@@ -293,7 +300,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
         runs.append(row)
     per_head, diff = summarise(runs)
-    command = shlex.join([sys.executable, __file__, *(sys.argv[1:] if argv is None else argv)])
+    if command is None:
+        command = shlex.join(
+            [sys.executable, "-m", __name__, *(sys.argv[1:] if argv is None else argv)]
+        )
     result = {
         "bench": "head_recall",
         "command": command,
@@ -322,8 +332,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return result
 
 
-if __name__ == "__main__":  # python -m placecell.studies.head_recall …
+def run_script() -> None:
+    """``python -m placecell.studies.head_recall …`` (and the bench script): a placecell error is
+    one line and exit code 2, as on the command line."""
     try:
         main()
-    except DataError as exc:  # a bad option, override or run file: the message says what to do
-        raise SystemExit(f"error: {exc}") from None
+    except PlacecellError as exc:  # a bad option, override or run file: the message says what to do
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+if __name__ == "__main__":
+    run_script()

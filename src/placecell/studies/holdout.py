@@ -40,7 +40,6 @@ from placecell.config import Config, load_config
 from placecell.console import info
 from placecell.data.base import Dataset
 from placecell.errors import ConfigError, DataError
-from placecell.evaluation import metrics as M
 from placecell.evaluation.ensemble import AGGREGATIONS, EnsembleRetriever, Member, ensemble_split
 from placecell.evaluation.schema import (
     PERCENT_KEYS,
@@ -56,7 +55,14 @@ from placecell.evaluation.schema import (
 from placecell.runs import RunDir
 from placecell.studies import provenance
 from placecell.studies.holdout_report import ALL_MAPS, RADII, holdout_name, write_study
-from placecell.studies.runner import StudyRun, ensure_run, eval_device, read_json, training_numbers
+from placecell.studies.runner import (
+    REDO_HINT,
+    StudyRun,
+    ensure_run,
+    eval_device,
+    read_json,
+    training_numbers,
+)
 from placecell.tables import map_order
 
 PAPER = "paper"
@@ -303,7 +309,7 @@ def collect(
     """holdout.json's content: the runs, the evaluations and both tables' numbers, read from the
     files."""
     qset = header.get("query_set", "val")
-    loaded = {k: read_evaluation(e["file"]) for k, e in evals.items()}
+    loaded = {k: read_evaluation(e["file"], REDO_HINT) for k, e in evals.items()}
     ood: dict[str, Any] = {}
     for m in maps:
         h = holdout_name(m)
@@ -371,7 +377,7 @@ def mean_numbers(parts: Sequence[dict[str, Any] | None]) -> dict[str, Any] | Non
     ]  # as MAR: maps without matched queries do not count
     out: dict[str, Any] = {"n_queries": sum(p["n_queries"] for p in parts), "k_1%": None}
     for r in RADII:
-        rk = M.radius_key(r)
+        rk = radius_key(r)
         out[rk] = {}
         for key in (RECALL_1, "recall@1%"):
             values = [p[rk][key] for p in parts]

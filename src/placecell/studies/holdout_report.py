@@ -14,8 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from placecell.evaluation import metrics as M
-from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS, RECALL_1
+from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS, RECALL_1, radius_key
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.tables import MISSING, duration, fmt, markdown_table
@@ -42,7 +41,7 @@ def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[An
         n = first["n_queries"] if first is not None else None
         j = 0
         for r in RADII:
-            rk = M.radius_key(r)
+            rk = radius_key(r)
             for key, label in METRICS:
                 values = [None if by_col.get(c) is None else by_col[c][rk][key] for c in columns]
                 rows.append(
@@ -191,7 +190,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     n = [(result["ood"][g]["out-of-domain"] or {}).get("n_queries") for g in groups]
     labels = [f"{g} (n={k})" if k is not None else g for g, k in zip(groups, n)]
     for ax, radius in zip(np.atleast_1d(axes), PLOT_RADII):
-        rk = M.radius_key(radius)
+        rk = radius_key(radius)
         for i, col in enumerate(PLOT_COLUMNS):
             got = [result["ood"][g][col] for g in groups]
             values = [

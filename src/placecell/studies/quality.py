@@ -23,18 +23,18 @@ from typing import Any
 
 from placecell import __version__
 from placecell.config import Config, dump, load_config
-from placecell.evaluation import metrics as M
 from placecell.evaluation.schema import (
     CHANCE_1,
     PERCENT_KEYS,
     PERCENT_LABELS,
     RECALL_1,
+    radius_key,
     read_evaluation,
     recall_key,
 )
 from placecell.runs import RunDir, atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.runner import ensure_run, training_numbers
+from placecell.studies.runner import REDO_HINT, ensure_run, training_numbers
 from placecell.tables import duration, fmt, map_order, markdown_table, millions
 
 METRICS = ((RECALL_1, "Recall@1"), (recall_key(5), "Recall@5"), (recall_key(10), "Recall@10"))
@@ -51,7 +51,7 @@ def run_quality(
     cfg.data.dataroot = Path(cfg.data.dataroot).resolve()
     out.mkdir(parents=True, exist_ok=True)
     done = ensure_run(cfg, out, name)
-    ev = read_evaluation(done.eval_json)
+    ev = read_evaluation(done.eval_json, REDO_HINT)
     ran = load_config(RunDir(done.run_dir).config)  # what the run stored: its runs_dir and name too
     result = {
         "format": "placecell-quality",
@@ -100,7 +100,7 @@ def recall_table(qset: dict[str, Any], radii: list[float], percent_of: str) -> d
     for name, mm in rows.items():
         entry: dict[str, Any] = {"n_queries": mm.get("n_queries"), "k_1%": mm.get("k", {}).get(pk)}
         for r in radii:
-            rk = M.radius_key(r)
+            rk = radius_key(r)
             got = mm.get("radii", {}).get(rk, {})
             entry[rk] = {("recall@1%" if k == recall_key(pk) else k): got.get(k) for k in keys}
         table[name] = entry
@@ -109,7 +109,7 @@ def recall_table(qset: dict[str, Any], radii: list[float], percent_of: str) -> d
 
 def table_rows(result: dict[str, Any], qset: str) -> tuple[list[str], list[list[Any]]]:
     """Columns and rows of one query set's table: (map, queries, metric, one value per radius)."""
-    radii = [M.radius_key(r) for r in result["config"]["eval"]["radii"]]
+    radii = [radius_key(r) for r in result["config"]["eval"]["radii"]]
     columns = ["map", "queries", "metric", *(f"{r} m" for r in radii)]
     rows: list[list[Any]] = []
     for name, entry in result["tables"][qset].items():

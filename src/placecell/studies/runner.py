@@ -24,7 +24,6 @@ Example::
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +31,8 @@ from typing import Any
 
 from placecell.config import Config, load_config
 from placecell.console import info
-from placecell.errors import ConfigError, DataError
+from placecell.errors import ConfigError
+from placecell.evaluation.schema import read_metrics_file
 from placecell.runs import RunDir
 from placecell.training.logbook import read_training_metrics
 from placecell.training.snapshots import stop_status
@@ -65,21 +65,12 @@ class StudyRun:
     action: str  # "trained", "resumed", "evaluated" or "skipped"
 
 
+REDO_HINT = "delete the run folder to redo this configuration"
+
+
 def read_json(path: Path) -> dict[str, Any]:
-    """A metrics file; a torn or foreign one is a clear error naming the file."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise DataError(
-            path,
-            f"cannot read the metrics file ({type(exc).__name__}: {exc})",
-            "delete the run folder to redo this configuration",
-        ) from None
-    if not isinstance(data, dict):
-        raise DataError(
-            path, "not a metrics object", "delete the run folder to redo this configuration"
-        )
-    return data
+    """A study's own JSON file; a torn or foreign one is a clear error naming the file."""
+    return read_metrics_file(path, REDO_HINT)
 
 
 def run_folders(folder: Path, name: str) -> list[Path]:
@@ -135,7 +126,7 @@ def training_done(run: RunDir, cfg: Config) -> bool:
     """
     if not run.last.is_file() or not run.metrics_json.is_file():
         return False
-    status = read_training_metrics(run.metrics_json).get("status", "")
+    status = read_training_metrics(run.metrics_json, REDO_HINT).get("status", "")
     limits = {
         stop_status(key, value)
         for key in ("max_steps", "max_minutes")
@@ -201,7 +192,7 @@ def training_numbers(run_dir: Path) -> dict[str, Any]:
     history: its training time is the run's accumulated ``train_seconds``.
     """
     path = RunDir(Path(run_dir)).metrics_json
-    data = read_training_metrics(path)
+    data = read_training_metrics(path, REDO_HINT)
     seconds = [float(h["seconds"]) for h in data.get("history", [])]
     rates = [float(h["samples_per_s"]) for h in data.get("history", [])]
     return {

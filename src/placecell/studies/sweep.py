@@ -39,11 +39,11 @@ from placecell import __version__
 from placecell.config import Config, load_config
 from placecell.console import info, warn
 from placecell.errors import ConfigError, DataError, PlacecellError
-from placecell.evaluation import metrics as M
 from placecell.evaluation.schema import (
     PERCENT_KEYS,
     RECALL_1,
     Evaluation,
+    radius_key,
     read_evaluation,
     recall_key,
 )
@@ -51,6 +51,7 @@ from placecell.runs import RunDir
 from placecell.studies import provenance
 from placecell.studies.runner import (
     EVAL_FOLDER,
+    REDO_HINT,
     ensure_run,
     evaluated,
     read_json,
@@ -315,15 +316,15 @@ def _entry(
     entry: dict[str, Any] = {"name": point.name, **asdict(point), **state}
     if run is not None:
         ev = run.root / EVAL_FOLDER / "metrics.json"
-        entry.update(_recalls(read_evaluation(ev), ev, query_set, radius))
+        entry.update(_recalls(read_evaluation(ev, REDO_HINT), ev, query_set, radius))
     return entry
 
 
 def _recalls(ev: Evaluation, path: Path, qset: str, radius: float) -> dict[str, Any]:
     """Recall@1 and Recall@1 % per map and their mean (MAR) at ``radius`` for one query set."""
-    rk = M.radius_key(radius)
+    rk = radius_key(radius)
     sets = ev["metrics"]["sets"]
-    if rk not in [M.radius_key(r) for r in ev["metrics"]["radii"]]:
+    if rk not in [radius_key(r) for r in ev["metrics"]["radii"]]:
         raise DataError(
             path,
             f"the evaluation has no {radius:g} m radius (it has {ev['metrics']['radii']})",

@@ -13,7 +13,7 @@ from placecell.evaluation.schema import (
 )
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
-from placecell.tables import duration, fmt, markdown_table, millions
+from placecell.tables import duration, markdown_table, millions, plain
 
 
 def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
@@ -89,17 +89,13 @@ def render_markdown(result: dict[str, Any]) -> str:
         "- numbers read from each run's `metrics.json` and `eval-last/metrics.json`; updated "
         f"{result['updated']}",
         "",
-        *markdown_table(columns, rows, align=_align, cell=_cell),
+        *markdown_table(columns, rows, align=_align, cell=plain),
     ]
     return "\n".join(lines) + "\n"
 
 
 def _align(column: str) -> str:
     return "l" if column in ("emb norm", "metric", "status") else "r"
-
-
-def _cell(v: Any) -> str:
-    return fmt(v, missing="", thousands=False)
 
 
 def write_sweep(result: dict[str, Any], out: Path) -> None:

@@ -8,13 +8,12 @@ and ``metrics.json`` lists the counts by problem and the scans (never dropped si
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any, TypedDict
 
 from placecell.console import warn
-from placecell.errors import DataError
+from placecell.evaluation.schema import read_metrics_file
 from placecell.runs import RunDir, RunLog, atomic_write_json, atomic_write_text, json_safe
 from placecell.tables import MISSING, fmt, markdown_table
 from placecell.training.data import Failure
@@ -59,24 +58,23 @@ class TrainingMetrics(TypedDict, total=False):
     load_failures: dict[str, Any]
     listing_problems: dict[str, Any]
     history: list[EpochRecord]
+    batch_size: int
+    world_size: int
+    device: str
+    objective: str
+    encoder: str
+    precision: str
+    optimizer: dict[str, Any]
+    head: dict[str, Any]
 
 
-def read_training_metrics(path: Path | str) -> TrainingMetrics:
-    """A run's ``metrics.json`` (the file, or the run folder holding it)."""
+def read_training_metrics(path: Path | str, hint: str = "train the run again") -> TrainingMetrics:
+    """A run's ``metrics.json`` (the file, or the run folder holding it); ``hint`` is what the
+    error tells the user to do."""
     path = Path(path)
     if path.is_dir():
         path = RunDir(path).metrics_json
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise DataError(
-            path, f"cannot read the run's metrics ({exc})", "train the run first"
-        ) from None
-    if not isinstance(data, dict):
-        raise DataError(
-            path, "not a training run's metrics.json (not a JSON object)", "pass a run folder"
-        )
-    return data  # type: ignore[return-value]
+    return read_metrics_file(path, hint)  # type: ignore[return-value]
 
 
 class Logbook:
