@@ -68,7 +68,7 @@ def test_plan_grids_and_parsing() -> None:
         ConfigError, match="override 'data.cell_size=2': the cell-size study sets this key itself"
     ):
         run_cells(None, "nowhere", POINTS, Path("unused"), ["data.cell_size=2"])
-    with pytest.raises(ConfigError, match=r"eval.radii \[5.0\] lack 2, 18 m"):
+    with pytest.raises(ConfigError, match=r"eval.radii \[5.0\] lack 2, 9, 18 m"):
         check_radii(load_config(None, ["eval.radii=[5]"]), "test config")
 
 
@@ -108,7 +108,7 @@ def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:
         csv = out / e["run"] / "eval-last" / "retrievals.csv"
         paper = recompute_from_csv(csv)["sets"]["val"]
         ret, _ = read_csv(csv.read_text())
-        for rk, r in (("2", 2.0), ("18", 18.0)):
+        for rk, r in (("2", 2.0), ("9", 9.0), ("18", 18.0)):
             for m, mm in paper["maps"].items():
                 assert (
                     e["cell"][rk]["recall@1"][m] == mm["radii"][rk]["recall@1"]
@@ -167,7 +167,7 @@ def test_rerun_skips_finished_runs(
     monkeypatch.setenv("COLUMNS", "250")
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
-    assert "R@1 18 m" in res.output and "paper R@1 2 m" in res.output
+    assert "R@1 9 m" in res.output and "R@1 18 m" in res.output and "paper R@1 2 m" in res.output
     assert [f.stat().st_mtime_ns for f in files] == before
     again = read(out / "cells.json")
     assert [e["action"] for e in again["entries"]] == ["skipped"] * len(POINTS)

@@ -50,7 +50,7 @@ from placecell.studies.sweep import point_configs, point_entry, run_grid
 from placecell.tables import map_order
 from placecell.training.logbook import read_training_metrics
 
-RADII = (2.0, 18.0)  # the paper's proposal and its (LCPR's) radius
+RADII = (2.0, 9.0, 18.0)  # the paper's proposal, AutoPlace's and the paper's (LCPR's) radius
 GRIDS = ("cross", "full")
 HINT = (
     "use --cell-sizes and --radii (the cross grid's centre is the config's data.cell_size and "
@@ -113,7 +113,7 @@ def parse_floats(text: str, option: str) -> list[float]:
 
 
 def check_radii(cfg: Config, source: str) -> None:
-    """The table needs Recall at 2 m and 18 m: refuse a config whose eval.radii lack them."""
+    """The table needs Recall at 2, 9 and 18 m: refuse a config whose eval.radii lack them."""
     missing = [r for r in RADII if r not in [float(x) for x in cfg.eval.radii]]
     if missing:
         raise ConfigError(

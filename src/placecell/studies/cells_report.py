@@ -25,6 +25,7 @@ CAPTION = (
 
 METRIC_ROWS = (
     ("pose", "2", RECALL_1, "R@1 2 m"),
+    ("pose", "9", RECALL_1, "R@1 9 m"),
     ("pose", "18", RECALL_1, "R@1 18 m"),
     ("pose", "18", recall_key("1%db"), "R@1 % 18 m"),
     ("cell", "2", RECALL_1, "paper R@1 2 m"),
