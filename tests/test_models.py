@@ -8,15 +8,8 @@ import torch
 import torch.nn.functional as F
 from pydantic import ValidationError
 
-from placecell.models import (
-    LinearHead,
-    ModelConfig,
-    NormalizedHead,
-    SetAbstractionConfig,
-    build_model,
-    count_parameters,
-    sampling,
-)
+from placecell.config import ModelConfig, SetAbstractionConfig
+from placecell.models import LinearHead, NormalizedHead, build_model, count_parameters, sampling
 from placecell.models.sampling import ball_query, farthest_point_sample, index_points
 
 torch.set_num_threads(1)
