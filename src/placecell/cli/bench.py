@@ -30,6 +30,9 @@ DATAROOT = typer.Option(
 )
 
 
+QUERY_SET = typer.Option(
+    "val", "--query-set", help="Queries the study scores: val (the paper's) or test."
+)
 PUBLISH = typer.Option(
     None,
     "--publish",
@@ -82,9 +85,7 @@ def sweep(
         "an existing one is resumed: finished configurations are skipped.",
     ),
     publish: Path | None = PUBLISH,
-    query_set: str = typer.Option(
-        "val", "--query-set", help="Queries the table scores: val (the paper's) or test."
-    ),
+    query_set: str = QUERY_SET,
     radius: float = typer.Option(
         18.0, "--radius", help="Radius of the table's Recall (the paper's 18 m)."
     ),

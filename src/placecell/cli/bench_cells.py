@@ -6,7 +6,16 @@ from pathlib import Path
 
 import typer
 
-from placecell.cli.bench import CONFIG, DATAROOT, OVERRIDES, PUBLISH, _stamp, bench_app, published
+from placecell.cli.bench import (
+    CONFIG,
+    DATAROOT,
+    OVERRIDES,
+    PUBLISH,
+    QUERY_SET,
+    _stamp,
+    bench_app,
+    published,
+)
 
 
 @bench_app.command(
@@ -38,9 +47,7 @@ def cells(
         "an existing one is resumed: finished configurations are skipped.",
     ),
     publish: Path | None = PUBLISH,
-    query_set: str = typer.Option(
-        "val", "--query-set", help="Queries the table scores: val (the paper's) or test."
-    ),
+    query_set: str = QUERY_SET,
 ) -> None:
     """Train and evaluate the classification objective at several cell sizes h and mask radii r.
 

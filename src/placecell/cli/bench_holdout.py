@@ -7,7 +7,16 @@ from pathlib import Path
 
 import typer
 
-from placecell.cli.bench import CONFIG, DATAROOT, OVERRIDES, PUBLISH, _stamp, bench_app, published
+from placecell.cli.bench import (
+    CONFIG,
+    DATAROOT,
+    OVERRIDES,
+    PUBLISH,
+    QUERY_SET,
+    _stamp,
+    bench_app,
+    published,
+)
 
 
 @bench_app.command(
@@ -31,9 +40,7 @@ def holdout(
     maps: str | None = typer.Option(
         None, "--maps", help="Maps to hold out, comma-separated (default: every map)."
     ),
-    query_set: str = typer.Option(
-        "val", "--query-set", help="Queries the tables score: val (the paper's) or test."
-    ),
+    query_set: str = QUERY_SET,
 ) -> None:
     """Out-of-domain Recall per map: a model per held-out map trained on the others,
     next to the all-maps model.
