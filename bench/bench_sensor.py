@@ -27,6 +27,7 @@ from placecell.sim.meshes import (
     FOLIAGE,
     GLASS,
     GRASS,
+    LEAVES,
     METAL,
     PLASTER,
     SIDEWALK,
@@ -139,15 +140,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sweeps", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--street",
+        action="store_true",
+        help="the street sensor: porous crowns, ego body returns, motion distortion",
+    )
     args = ap.parse_args()
 
     t0 = time.perf_counter()
     mesh = city(args.seed)
+    if args.street:  # the crowns become porous foliage, as in a street world
+        mesh.material[mesh.material == FOLIAGE] = LEAVES[0.25]
     t_mesh = time.perf_counter() - t0
     t0 = time.perf_counter()
     rc = Raycaster(mesh)
     t_init = time.perf_counter() - t0
-    lidar = HDL32E()
+    lidar = HDL32E(porous=args.street, ego_body=args.street)
     rng = np.random.default_rng(args.seed)
     y = 5 * PITCH + STREET / 2 - 2.0  # right lane of an east-west street
     xs = 230.0 + 0.5 * np.arange(args.sweeps)  # 10 m/s at 20 Hz
@@ -159,8 +167,11 @@ def main() -> None:
 
     counts, tiles_before = [], rc.tiles_built
     t0, c0 = time.perf_counter(), time.process_time()
-    for ego in track(poses, "static sweeps", unit="sweeps"):
-        counts.append(len(lidar.sweep(rc, sensor_to_map(ego), rng, ego_to_map=ego)))
+    for k, ego in enumerate(track(poses, "static sweeps", unit="sweeps")):
+        start = sensor_to_map(poses[k - 1]) if args.street and k else None
+        counts.append(
+            len(lidar.sweep(rc, sensor_to_map(ego), rng, ego_to_map=ego, start_pose=start))
+        )
     t_static, c_static = time.perf_counter() - t0, time.process_time() - c0
 
     cast_dirs = lidar.directions() @ sensor_to_map(poses[0])[:3, :3].T

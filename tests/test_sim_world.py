@@ -8,7 +8,7 @@ import pytest
 
 from placecell.sim.drives import plan_drives
 from placecell.sim.layouts import LOCATIONS
-from placecell.sim.meshes import CAR_PAINT, FOLIAGE
+from placecell.sim.meshes import CAR_PAINT, FOLIAGE, LEAVES
 from placecell.sim.profiles import PROFILES, get_profile
 from placecell.sim.raycast import Raycaster
 from placecell.sim.roads import arclength
@@ -90,7 +90,8 @@ def test_static_scene_changes_between_dates(worlds):
     assert len(cars0) != len(cars1) or not np.allclose(cars0, cars1)
 
     def crown_extent(m):
-        v = m.vertices[np.unique(m.faces[m.material == FOLIAGE])]
+        leafy = np.isin(m.material, [FOLIAGE, *LEAVES.values()])
+        v = m.vertices[np.unique(m.faces[leafy])]
         return np.ptp(v[:, 2])
 
     assert crown_extent(last) >= crown_extent(first)
@@ -120,7 +121,7 @@ def test_pose_continuity(plans):
             step = np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1)
             assert np.all(step <= 10.0), loc
             dyaw = np.abs((np.diff(yaw) + np.pi) % (2 * np.pi) - np.pi)
-            assert np.all(dyaw < 0.8), loc
+            assert np.all(dyaw < 0.9), loc  # a tight lane-to-lane corner turns 0.84 rad
             dt = np.diff(t)
             assert np.all((dt > 480_000) & (dt < 520_000)), loc
 
@@ -132,7 +133,8 @@ def test_pose_follows_terrain(worlds, plans):
     assert np.allclose(np.linalg.norm(s.quat, axis=1), 1.0)
     # the rotation's x axis is the heading
     r = np.array([pose_matrix(p, q)[:3, 0] for p, q in zip(s.xyz, s.quat)])
-    assert np.allclose(np.arctan2(r[:, 1], r[:, 0]), s.yaw, atol=1e-6)
+    # (body roll and pitch on a slope move the projected heading by well under 0.1 degree)
+    assert np.allclose(np.arctan2(r[:, 1], r[:, 0]), s.yaw, atol=1e-3)
 
 
 def test_stops_both_directions_and_revisits():

@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "bench_compare",
     "bench_holdout",
     "bench_cells",
+    "bench_realism",
     "bench_oxford",
     "demo",
 ]

@@ -264,6 +264,7 @@ STYLES: dict[str, Callable[[np.random.Generator, float], Design]] = {
     "bungalow": _bungalow,
 }
 VARIANTS_PER_STYLE = 2
+ALIASED_VARIANTS, ALIASED_REPEAT = 1, 0.95
 
 
 @dataclass
@@ -283,11 +284,16 @@ class Buildings:
         lay = world.layout
         self.designs: list[Design] = []
         self.shared: dict[str, list[int]] = {}
+        # Aliasing: standard designs, one per style, reused almost everywhere.
+        variants, self.repeat = (
+            (ALIASED_VARIANTS, ALIASED_REPEAT)
+            if world.realism.aliasing
+            else (VARIANTS_PER_STYLE, lay.style_repeat)
+        )
         for name in lay.styles:
             if name not in self.shared:
                 self.shared[name] = [
-                    self._add(STYLES[name](rng, lay.storeys_scale))
-                    for _ in range(VARIANTS_PER_STYLE)
+                    self._add(STYLES[name](rng, lay.storeys_scale)) for _ in range(variants)
                 ]
         mask, _ = world.keepout
         self.occupied = np.zeros_like(mask)
@@ -303,7 +309,7 @@ class Buildings:
     def _pick(self, rng: np.random.Generator) -> int:
         lay = self.world.layout
         name = str(rng.choice(lay.styles))
-        if rng.random() < lay.style_repeat:
+        if rng.random() < self.repeat:
             return int(rng.choice(self.shared[name]))
         return self._add(STYLES[name](rng, lay.storeys_scale))
 

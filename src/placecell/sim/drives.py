@@ -18,11 +18,12 @@ statistics can be computed from poses alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta, timezone
 
 import numpy as np
 
+from placecell.sim.layouts import DriveStyle
 from placecell.sim.roads import arclength, offset_line, point_at, tangents
 
 __all__ = ["ScenePlan", "LogPlan", "plan_drives", "matrix_to_quat", "SWEEP_HZ", "KEYFRAME_EVERY"]
@@ -31,6 +32,11 @@ SWEEP_HZ = 20.0
 KEYFRAME_EVERY = 10  # 20 Hz sweeps, 2 Hz keyframes
 PATH_STEP = 0.5
 ACCEL, DECEL, LAT_ACCEL = 1.2, 2.0, 1.8
+QUEUE_MEAN, QUEUE_SPACING = 1.5, 7.5  # cars queued ahead at a stop, metres per queued car
+MAJOR_BIAS = 6.0  # route weight of a major road: brings its share of driving to about 60 %
+ROLL_PER_G, PITCH_PER_G = np.deg2rad(5.0), np.deg2rad(2.0)  # body roll and pitch gradients
+CROSSFALL = 0.02  # the carriageway falls 2 % towards the kerb
+G = 9.81
 
 
 @dataclass
@@ -117,7 +123,7 @@ def _choose_next(
 ) -> tuple[int, int]:
     """The next directed road at a junction: straight on, familiar, and (off the familiar
     streets) heading back towards them are preferred."""
-    net, style = world.network, world.layout.drive
+    net, style = world.network, _style(world)
     options = net.outgoing(node)
     if came is not None and len(options) > 1:
         options = [o for o in options if o[0] != came[0]] or options
@@ -125,6 +131,8 @@ def _choose_next(
     if came is not None:
         turns = np.array([net.turn_angle(came[0], came[1], r, d) for r, d in options])
         weights *= np.exp(style.straight * np.cos(turns))
+    if world.realism.revisits:  # arterials carry most of a city's driving
+        weights *= np.array([MAJOR_BIAS if net.roads[r].major else 1.0 for r, _ in options])
     if rng.random() >= explore:
         weights *= 1.0 + style.revisit * np.array(
             [hist.familiarity(r, d, style.reverse, style.cap) for r, d in options]
@@ -133,17 +141,26 @@ def _choose_next(
     return options[int(rng.choice(len(options), p=weights / weights.sum()))]
 
 
+def _style(world) -> DriveStyle:
+    """The map's driving style; with the ``revisits`` effect a later pass takes any lane and a
+    street counts as familiar whichever way it was driven."""
+    style = world.layout.drive
+    if world.realism.revisits:
+        return replace(style, same_lane=0.0, reverse=1.0)
+    return style
+
+
 def _choose_lane(world, road: int, direction: int, hist: _History, rng: np.random.Generator) -> int:
     lanes = world.network.roads[road].lanes
     used = hist.lanes[road, 0 if direction > 0 else 1, :lanes]
-    if lanes > 1 and used.sum() > 0 and rng.random() < world.layout.drive.same_lane:
+    if lanes > 1 and used.sum() > 0 and rng.random() < _style(world).same_lane:
         return int(np.argmax(used))
     return int(rng.integers(lanes))
 
 
 def _start(world, hist: _History, rng: np.random.Generator) -> tuple[int, int]:
     """The first directed road of a log: a familiar one with probability ``home_bias``."""
-    style = world.layout.drive
+    style = _style(world)
     capped = np.minimum(hist.visits, style.cap)
     familiar = (capped + style.reverse * capped[:, ::-1]).ravel()
     if familiar.sum() > 0 and rng.random() < style.home_bias:
@@ -169,7 +186,7 @@ def _build_path(
     jam_factor: float,
 ) -> _Path:
     """Walk the graph until ``length`` metres: lanes joined by junction connectors."""
-    net, style = world.network, world.layout.drive
+    net, style = world.network, _style(world)
     road, direction = _start(world, hist, rng)
     hops = _hops_to_familiar(net, hist)
     pieces, meta, total, came = [], [], 0.0, None
@@ -192,10 +209,12 @@ def _build_path(
         total += float(arclength(line)[-1])
         came = (road, direction)
         road, direction = _choose_next(world, end, came, hist, hops, explore, rng)
-    return _assemble(pieces, meta, style, rng)
+    return _assemble(pieces, meta, style, rng, world.realism.revisits)
 
 
-def _assemble(pieces: list[np.ndarray], meta: list, style, rng: np.random.Generator) -> _Path:
+def _assemble(
+    pieces: list[np.ndarray], meta: list, style, rng: np.random.Generator, queue: bool = False
+) -> _Path:
     """Concatenate the pieces, add the in-lane wander, and mark speed limits and stops."""
     raw = np.vstack(pieces)
     owner = np.concatenate([np.full(len(p), k) for k, p in enumerate(pieces)])
@@ -230,7 +249,11 @@ def _assemble(pieces: list[np.ndarray], meta: list, style, rng: np.random.Genera
         legs.append((int(verts[0]), road, direction, lane))
         if stop and k + 1 < len(meta):
             dwell = style.dwell[0] + rng.exponential(style.dwell[1])
-            stops.append((int(verts[-1]), float(dwell)))
+            at = int(verts[-1])
+            if queue:  # behind the cars already waiting at the stop line
+                back = int(rng.poisson(QUEUE_MEAN) * QUEUE_SPACING / PATH_STEP)
+                at = max(at - back, int(verts[0]))
+            stops.append((at, float(dwell)))
     return _Path(line, vmax, stops, legs)
 
 
@@ -264,8 +287,29 @@ def _timing(path: _Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
-def _rotation(world, xy: np.ndarray, forward: np.ndarray) -> np.ndarray:
-    """(T,4) quaternions w, x, y, z: x along the heading, z along the terrain normal."""
+def _body_tilt(world, speed: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(T,3,3) body rotations in the ego frame: pitch from the longitudinal acceleration (nose
+    down when braking), roll from the lateral one (outwards in a curve) and from the crossfall
+    of the carriageway (down towards the kerb), smoothed over 0.25 s as a suspension would."""
+    dt = 1.0 / SWEEP_HZ
+    kernel = np.ones(5) / 5.0
+    a_long = np.convolve(np.gradient(speed, dt), kernel, mode="same")
+    a_lat = np.convolve(speed * np.gradient(np.unwrap(yaw), dt), kernel, mode="same")
+    pitch = -PITCH_PER_G * a_long / G
+    roll = ROLL_PER_G * a_lat / G + world.network.drive_side * np.arctan(CROSSFALL)
+    cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    ry = np.zeros((len(speed), 3, 3))
+    ry[:, 0, 0], ry[:, 0, 2], ry[:, 1, 1], ry[:, 2, 0], ry[:, 2, 2] = cp, sp, 1.0, -sp, cp
+    rx = np.zeros((len(speed), 3, 3))
+    rx[:, 0, 0], rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = 1.0, cr, -sr, sr, cr
+    return ry @ rx
+
+
+def _rotation(
+    world, xy: np.ndarray, forward: np.ndarray, tilt: np.ndarray | None = None
+) -> np.ndarray:
+    """(T,4) quaternions w, x, y, z: x along the heading, z along the terrain normal, then the
+    body ``tilt`` (T,3,3) in the ego frame if given."""
     grad = world.terrain.gradient(xy)
     up = np.column_stack([-grad, np.ones(len(xy))])
     up /= np.linalg.norm(up, axis=1, keepdims=True)
@@ -273,7 +317,8 @@ def _rotation(world, xy: np.ndarray, forward: np.ndarray) -> np.ndarray:
     f -= up * np.einsum("ij,ij->i", f, up)[:, None]
     f /= np.linalg.norm(f, axis=1, keepdims=True)
     left = np.cross(up, f)
-    return matrix_to_quat(np.stack([f, left, up], axis=2))
+    frame = np.stack([f, left, up], axis=2)
+    return matrix_to_quat(frame if tilt is None else frame @ tilt)
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
@@ -361,12 +406,13 @@ def _scene(
     key = np.arange(n) % KEYFRAME_EVERY == 0
     speed = np.interp(t, t_knots, v_knots)
     slope = np.einsum("ij,ij->i", world.terrain.gradient(xy), fwd)
+    tilt = _body_tilt(world, speed, yaw) if world.realism.pitch_roll else None
     return ScenePlan(
         index,
         t_us,
         key,
         xyz,
-        _rotation(world, xy, fwd),
+        _rotation(world, xy, fwd, tilt),
         yaw,
         speed,
         _describe(speed, yaw, slope),
@@ -380,7 +426,7 @@ def plan_drives(world) -> list[LogPlan]:
     Uses ``world.profile`` (log counts, scenes per log) and ``world.layout.drive`` (behaviour);
     the random stream is the world's drive stream, so the same seed gives the same plan.
     """
-    prof, style = world.profile, world.layout.drive
+    prof, style = world.profile, _style(world)
     rng = world.rng("drives")
     n_logs = len(world.dates)
     hist = _History(len(world.network.roads), max(r.lanes for r in world.network.roads))

@@ -49,6 +49,8 @@ __all__ = [
     "PERSON",
     "SIGN",
     "FENCE",
+    "LEAVES",
+    "PLASTIC",
 ]
 
 
@@ -56,12 +58,14 @@ __all__ = [
 class Material:
     """How a surface answers a laser: diffuse ``reflectivity`` (0..1), ``specular`` share (0..1:
     mirror-like surfaces return little except near normal incidence) and retro-reflection
-    (road signs: bright from almost any angle)."""
+    (road signs: bright from almost any angle). ``transmission`` is the share of rays that pass
+    through one surface of a porous crown (used only when the sensor models porosity)."""
 
     name: str
     reflectivity: float
     specular: float = 0.0
     retroreflective: bool = False
+    transmission: float = 0.0
 
 
 (
@@ -84,6 +88,9 @@ class Material:
     SIGN,
     FENCE,
 ) = range(18)
+# Porous foliage: a crown lets a share T of the rays through (two surfaces, each sqrt(T)).
+LEAVES: dict[float, int] = {t: 18 + k for k, t in enumerate((0.15, 0.25, 0.45, 0.6, 0.75))}
+PLASTIC = 23
 
 # Reflectivities at 905 nm, roughly as published for automotive LiDAR targets.
 MATERIALS: dict[int, Material] = {
@@ -105,6 +112,11 @@ MATERIALS: dict[int, Material] = {
     PERSON: Material("person", 0.20),
     SIGN: Material("sign", 0.90, retroreflective=True),
     FENCE: Material("fence", 0.30, specular=0.2),
+    **{
+        mid: Material(f"foliage_t{round(100 * t)}", 0.35, transmission=float(np.sqrt(t)))
+        for t, mid in LEAVES.items()
+    },
+    PLASTIC: Material("plastic", 0.40),
 }
 
 

@@ -326,7 +326,7 @@ def _annotations(
                     "sample_token": sample_tok[j],
                     "instance_token": inst,
                     "visibility_token": _visibility(a.num_lidar_pts),
-                    "attribute_tokens": [attr_tok[a.attribute]],
+                    "attribute_tokens": [attr_tok[a.attribute]] if a.attribute else [],
                     "translation": [float(v) for v in a.translation],
                     "size": [float(v) for v in a.size],
                     "rotation": [float(v) for v in yaw_to_quat(a.yaw)],

@@ -20,10 +20,14 @@ from placecell.sim.meshes import (
     ASPHALT,
     BARK,
     CAR_PAINT,
+    CONCRETE,
     FOLIAGE,
     GLASS,
     METAL,
     PERSON,
+    PLASTIC,
+    SIGN,
+    WOOD,
     Mesh,
     box,
     cylinder,
@@ -32,6 +36,7 @@ from placecell.sim.meshes import (
 
 __all__ = [
     "instances",
+    "AgentBox",
     "boxes",
     "CarModel",
     "CARS",
@@ -41,7 +46,26 @@ __all__ = [
     "CROWN",
     "TRUNK",
     "POLE",
+    "CYCLIST",
+    "CONE",
+    "BARRIER",
+    "BIN",
+    "BOARD",
 ]
+
+
+@dataclass
+class AgentBox:
+    """One annotation: agent index in the scene, category, centre, size (w, l, h), yaw, whether
+    it moves; ``attribute`` overrides the one derived from category and motion."""
+
+    agent: int
+    category: str
+    center: np.ndarray
+    size: tuple[float, float, float]
+    yaw: float
+    moving: bool
+    attribute: str = ""
 
 
 def instances(
@@ -148,6 +172,8 @@ CARS: dict[str, CarModel] = {
     "bus": CarModel(_car(11.5, 2.55, 3.2, 0.35, 0.4), (11.5, 2.55, 3.2), "vehicle.bus.rigid"),
 }
 PARKED_CARS = ("sedan", "sedan", "hatchback", "suv", "suv", "van")
+# With the parked-cars effect: a van one in six and a truck one in twelve, as nuScenes' box counts.
+STREET_PARKED = ("sedan",) * 3 + ("hatchback",) * 2 + ("suv",) * 3 + ("van",) * 2 + ("truck",)
 
 PEDESTRIAN_SIZE = (0.6, 0.7, 1.75)  # nuScenes size order: width, length, height
 PEDESTRIAN = Mesh.merge(
@@ -162,3 +188,26 @@ PEDESTRIAN = Mesh.merge(
 CROWN = ellipsoid((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), FOLIAGE, rings=5, segments=8)
 TRUNK = cylinder((0.0, 0.0), 0.0, 1.0, 1.0, BARK, segments=6)
 POLE = cylinder((0.0, 0.0), 0.0, 1.0, 1.0, METAL, segments=6)
+
+CYCLIST = Mesh.merge(
+    [
+        box((0.0, 0.0), 0.0, (1.7, 0.08, 0.7), 0.0, METAL),  # frame and wheels, edge-on
+        box((-0.1, 0.0), 0.75, (0.3, 0.4, 0.65), 0.0, PERSON),  # rider's torso
+        box((0.1, 0.0), 0.3, (0.2, 0.3, 0.45), 0.0, PERSON),  # legs
+        ellipsoid((-0.05, 0.0, 1.55), (0.1, 0.09, 0.12), PERSON, rings=4, segments=6),
+    ]
+)
+CARS["cyclist"] = CarModel(CYCLIST, (1.7, 0.6, 1.7), "vehicle.bicycle")
+CONE = Mesh.merge(
+    [
+        box((0.0, 0.0), 0.0, (0.38, 0.38, 0.04), 0.0, PLASTIC),
+        cylinder((0.0, 0.0), 0.04, 0.1, 0.66, PLASTIC, segments=6),
+        cylinder((0.0, 0.0), 0.35, 0.105, 0.15, SIGN, segments=6),  # retroreflective collar
+    ]
+)
+CONE_SIZE = (0.38, 0.38, 0.7)  # w, l, h
+BARRIER = box((0.0, 0.0), 0.0, (2.0, 0.5, 0.8), 0.0, CONCRETE)  # a jersey barrier segment
+BARRIER_SIZE = (0.5, 2.0, 0.8)
+BIN = box((0.0, 0.0), 0.0, (0.7, 0.6, 1.1), 0.0, PLASTIC)
+BIN_SIZE = (0.6, 0.7, 1.1)
+BOARD = box((0.0, 0.0), 0.0, (0.6, 0.45, 0.9), 0.0, WOOD)  # a sandwich board

@@ -12,7 +12,7 @@ far vertices would be far from every tile origin.) Tiles are built lazily and ke
 cache (a drive stays in a handful of tiles).
 The dynamic mesh (other cars, pedestrians for one sweep) is small and moves every sweep, so it
 gets its own scene per call, built exactly sensor-centred, cast only with the rays that can reach
-it (:func:`_dynamic_candidates`); the nearer hit wins.
+it (:meth:`Dynamic.candidates`); the nearer hit wins.
 
 Example::
 
@@ -37,9 +37,10 @@ from embreex.mesh_construction import TriangleMesh
 
 from placecell.sim.meshes import Mesh
 
-__all__ = ["RayHits", "Raycaster", "NO_MATERIAL"]
+__all__ = ["RayHits", "Raycaster", "Dynamic", "NO_MATERIAL"]
 
 NO_MATERIAL = 255  # material id reported for rays that hit nothing
+MAX_PAD = 5.0  # rays starting further than this from the sweep origin skip the angular culling
 
 
 @dataclass
@@ -78,13 +79,14 @@ class _Scene:
     def cast(
         self, origin: np.ndarray, dirs: np.ndarray, tfar: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rays from ``origin`` (map frame, float64) along float32 ``dirs``, up to ``tfar``:
+        """Rays from ``origin`` ((3,) or one per ray, map frame, float64) along float32 ``dirs``,
+        up to ``tfar``:
         (distance, face index or -1, unnormalised Ng). Misses keep their ``tfar``."""
         if self.scene is None or not len(dirs):
             n = len(dirs)
             return tfar.copy(), np.full(n, -1, np.int32), np.zeros((n, 3), np.float32)
         org = np.empty_like(dirs)
-        org[:] = (origin - self.origin).astype(np.float32)
+        org[:] = (np.asarray(origin, dtype=np.float64) - self.origin).astype(np.float32)
         out = self.scene.run(org, dirs, dists=tfar.copy(), output=1)
         return out["tfar"], out["primID"], out["Ng"]
 
@@ -136,15 +138,26 @@ class Raycaster:
             self._tiles.popitem(last=False)
         return scene
 
+    def prepare(self, mesh: Mesh, origin: np.ndarray, max_range: float) -> Dynamic:
+        """The Embree scene of a dynamic ``mesh`` around ``origin``, for one or more casts."""
+        return Dynamic(self._device, mesh, np.asarray(origin, dtype=np.float64), max_range)
+
     def cast(
         self,
         origin: np.ndarray,
         directions: np.ndarray,
         max_range: float,
-        dynamic: Mesh | None = None,
+        dynamic: Mesh | Dynamic | None = None,
+        ray_origins: np.ndarray | None = None,
+        ray_range: np.ndarray | None = None,
     ) -> RayHits:
         """Cast rays from one ``origin`` (3,) along unit ``directions`` (R,3), both in the map
-        frame; the first hit within ``max_range`` of the static or the dynamic mesh wins."""
+        frame; the first hit within ``max_range`` of the static or the dynamic mesh wins.
+
+        ``ray_origins`` (R,3) lets each ray start elsewhere (a spinning sensor on a moving car,
+        a ray that passed through foliage); ``origin`` then picks the tile and must lie within
+        ``apron - max_range`` of every ray origin. ``ray_range`` (R,) caps each ray below
+        ``max_range``. ``dynamic`` may be :meth:`prepare`-d once for several casts."""
         origin = np.asarray(origin, dtype=np.float64).reshape(3)
         if not 0 < max_range <= self.apron:
             raise ValueError(
@@ -152,14 +165,22 @@ class Raycaster:
                 "Raycaster with a larger apron to cast further"
             )
         dirs = np.ascontiguousarray(directions, dtype=np.float32).reshape(-1, 3)
+        starts = origin if ray_origins is None else np.asarray(ray_origins, dtype=np.float64)
+        pad = 0.0 if ray_origins is None else float(np.abs(starts - origin).max(initial=0.0))
+        limit = np.full(len(dirs), max_range, np.float32)
+        if ray_range is not None:
+            limit = np.minimum(limit, np.asarray(ray_range, dtype=np.float32))
         static = self._tile(self.tile_key(origin))
-        tfar, prim, ng = static.cast(origin, dirs, np.full(len(dirs), max_range, np.float32))
+        tfar, prim, ng = static.cast(starts, dirs, limit)
         material = static.material[prim]
-        if dynamic is not None and dynamic.n_faces:
-            faces, rays = _dynamic_candidates(dynamic, origin, dirs, max_range)
-            if len(faces) and len(rays):
-                scene = _Scene(self._device, dynamic, faces, origin)
-                dtfar, dprim, dng = scene.cast(origin, dirs[rays], tfar[rays])  # nearer hits only
+        if isinstance(dynamic, Mesh):
+            dynamic = self.prepare(dynamic, origin, max_range)
+        if dynamic is not None and dynamic.scene is not None:
+            rays = dynamic.candidates(dirs, pad * 1.75)
+            if len(rays):
+                scene = dynamic.scene
+                ray_starts = starts if ray_origins is None else starts[rays]
+                dtfar, dprim, dng = scene.cast(ray_starts, dirs[rays], tfar[rays])  # nearer only
                 won = dprim >= 0
                 rays, dprim = rays[won], dprim[won]
                 tfar[rays], ng[rays], prim[rays] = dtfar[won], dng[won], dprim
@@ -173,64 +194,72 @@ class Raycaster:
         return RayHits(rng, ng * scale[:, None], material)
 
 
-def _dynamic_candidates(
-    mesh: Mesh,
-    origin: np.ndarray,
-    dirs: np.ndarray,
-    max_range: float,
-    az_bins: int = 360,
-    el_bins: int = 180,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Faces of ``mesh`` within ``max_range`` and the rays that may hit them.
+class Dynamic:
+    """A dynamic mesh built sensor-centred for one sweep: the faces within reach, their Embree
+    scene, and their bounding spheres for picking the rays that may hit them.
 
     Casting every ray against even a tiny scene costs as much as the static cast (embreex's
     per-ray overhead), so each face's bounding sphere is turned into the azimuth/elevation box
     of the cone it subtends, the boxes are painted into a coarse angular grid (difference array)
     and only rays falling in painted cells are cast. Conservative: no hit is ever missed.
     """
-    tri = mesh.vertices[mesh.faces] - origin  # (F,3,3), sensor-centred
-    centre = tri.mean(axis=1)
-    radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1) + 1e-3
-    dist = np.linalg.norm(centre, axis=1)
-    faces = np.flatnonzero(dist - radius <= max_range)
-    centre, radius, dist = centre[faces], radius[faces], dist[faces]
-    alpha = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0)) + 1e-3
-    el_c = np.arcsin(np.clip(centre[:, 2] / np.maximum(dist, 1e-9), -1.0, 1.0))
-    az_c = np.arctan2(centre[:, 1], centre[:, 0])
-    inside = radius >= dist
-    el_lo = np.where(inside, -np.pi / 2, el_c - alpha)
-    el_hi = np.where(inside, np.pi / 2, el_c + alpha)
-    ratio = np.sin(alpha) / np.maximum(np.cos(el_c), 1e-12)
-    full = inside | (ratio >= 1.0)  # the cone reaches a pole: every azimuth
-    half = np.where(full, np.pi, np.arcsin(np.clip(ratio, 0.0, 1.0)))
-    az_lo, az_hi = az_c - half, az_c + half
-    # Boxes that cross +-pi are split in two.
-    lo = np.concatenate(
-        [
-            np.maximum(az_lo, -np.pi),
-            (az_lo + 2 * np.pi)[az_lo < -np.pi],
-            np.full(int((az_hi > np.pi).sum()), -np.pi),
-        ]
-    )
-    hi = np.concatenate(
-        [
-            np.minimum(az_hi, np.pi),
-            np.full(int((az_lo < -np.pi).sum()), np.pi),
-            (az_hi - 2 * np.pi)[az_hi > np.pi],
-        ]
-    )
-    e_lo = np.concatenate([el_lo, el_lo[az_lo < -np.pi], el_lo[az_hi > np.pi]])
-    e_hi = np.concatenate([el_hi, el_hi[az_lo < -np.pi], el_hi[az_hi > np.pi]])
-    j0, j1 = _bin(lo, -np.pi, 2 * np.pi, az_bins), _bin(hi, -np.pi, 2 * np.pi, az_bins) + 1
-    i0, i1 = _bin(e_lo, -np.pi / 2, np.pi, el_bins), _bin(e_hi, -np.pi / 2, np.pi, el_bins) + 1
-    w = az_bins + 1
-    corners = np.concatenate([i0 * w + j0, i0 * w + j1, i1 * w + j0, i1 * w + j1])
-    signs = np.repeat(np.array([1.0, -1.0, -1.0, 1.0]), len(i0))
-    paint = np.bincount(corners, signs, minlength=(el_bins + 1) * w).reshape(el_bins + 1, w)
-    covered = paint.cumsum(axis=0).cumsum(axis=1) > 0.5
-    ray_az = _bin(np.arctan2(dirs[:, 1], dirs[:, 0]), -np.pi, 2 * np.pi, az_bins)
-    ray_el = _bin(np.arcsin(np.clip(dirs[:, 2], -1.0, 1.0)), -np.pi / 2, np.pi, el_bins)
-    return faces, np.flatnonzero(covered[ray_el, ray_az])
+
+    def __init__(
+        self, device: rtc.EmbreeDevice, mesh: Mesh, origin: np.ndarray, max_range: float
+    ) -> None:
+        tri = mesh.vertices[mesh.faces] - origin  # (F,3,3), sensor-centred
+        centre = tri.mean(axis=1)
+        radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1) + 1e-3
+        dist = np.linalg.norm(centre, axis=1)
+        faces = np.flatnonzero(dist - radius <= max_range)
+        self.centre, self.radius, self.dist = centre[faces], radius[faces], dist[faces]
+        self.scene = _Scene(device, mesh, faces, origin) if len(faces) else None
+
+    def candidates(
+        self, dirs: np.ndarray, pad: float = 0.0, az_bins: int = 360, el_bins: int = 180
+    ) -> np.ndarray:
+        """Indices of the rays ``dirs`` (from the origin, or from up to ``pad`` m away from it)
+        that may hit a face."""
+        if pad > MAX_PAD:  # rays from far away (through foliage): cast them all
+            return np.arange(len(dirs))
+        centre, radius, dist = self.centre, self.radius + pad, self.dist
+        alpha = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0)) + 1e-3
+        el_c = np.arcsin(np.clip(centre[:, 2] / np.maximum(dist, 1e-9), -1.0, 1.0))
+        az_c = np.arctan2(centre[:, 1], centre[:, 0])
+        inside = radius >= dist
+        el_lo = np.where(inside, -np.pi / 2, el_c - alpha)
+        el_hi = np.where(inside, np.pi / 2, el_c + alpha)
+        ratio = np.sin(alpha) / np.maximum(np.cos(el_c), 1e-12)
+        full = inside | (ratio >= 1.0)  # the cone reaches a pole: every azimuth
+        half = np.where(full, np.pi, np.arcsin(np.clip(ratio, 0.0, 1.0)))
+        az_lo, az_hi = az_c - half, az_c + half
+        # Boxes that cross +-pi are split in two.
+        lo = np.concatenate(
+            [
+                np.maximum(az_lo, -np.pi),
+                (az_lo + 2 * np.pi)[az_lo < -np.pi],
+                np.full(int((az_hi > np.pi).sum()), -np.pi),
+            ]
+        )
+        hi = np.concatenate(
+            [
+                np.minimum(az_hi, np.pi),
+                np.full(int((az_lo < -np.pi).sum()), np.pi),
+                (az_hi - 2 * np.pi)[az_hi > np.pi],
+            ]
+        )
+        e_lo = np.concatenate([el_lo, el_lo[az_lo < -np.pi], el_lo[az_hi > np.pi]])
+        e_hi = np.concatenate([el_hi, el_hi[az_lo < -np.pi], el_hi[az_hi > np.pi]])
+        j0, j1 = _bin(lo, -np.pi, 2 * np.pi, az_bins), _bin(hi, -np.pi, 2 * np.pi, az_bins) + 1
+        i0, i1 = _bin(e_lo, -np.pi / 2, np.pi, el_bins), _bin(e_hi, -np.pi / 2, np.pi, el_bins) + 1
+        w = az_bins + 1
+        corners = np.concatenate([i0 * w + j0, i0 * w + j1, i1 * w + j0, i1 * w + j1])
+        signs = np.repeat(np.array([1.0, -1.0, -1.0, 1.0]), len(i0))
+        paint = np.bincount(corners, signs, minlength=(el_bins + 1) * w).reshape(el_bins + 1, w)
+        covered = paint.cumsum(axis=0).cumsum(axis=1) > 0.5
+        ray_az = _bin(np.arctan2(dirs[:, 1], dirs[:, 0]), -np.pi, 2 * np.pi, az_bins)
+        ray_el = _bin(np.arcsin(np.clip(dirs[:, 2], -1.0, 1.0)), -np.pi / 2, np.pi, el_bins)
+        return np.flatnonzero(covered[ray_el, ray_az])
 
 
 def _bin(angle: np.ndarray, start: float, span: float, bins: int) -> np.ndarray:

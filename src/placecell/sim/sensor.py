@@ -27,9 +27,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from placecell.sim.meshes import MATERIALS, Mesh
-from placecell.sim.raycast import NO_MATERIAL, Raycaster
+from placecell.sim.meshes import (
+    ASPHALT,
+    CAR_PAINT,
+    CURB,
+    GLASS,
+    MATERIALS,
+    ROAD_MARKING,
+    SIDEWALK,
+    Mesh,
+)
+from placecell.sim.raycast import NO_MATERIAL, Dynamic, Raycaster
 
 __all__ = [
     "HDL32E",
@@ -108,6 +118,19 @@ def _material_table(field: str) -> np.ndarray:
 _REFLECTIVITY = _material_table("reflectivity")
 _SPECULAR = _material_table("specular")
 _RETRO = _material_table("retroreflective").astype(bool)
+_TRANSMISSION = _material_table("transmission")
+# A rain-wet road turns mirror-like: a specular share and half the diffuse reflectivity.
+_WET = np.zeros(256, dtype=bool)
+_WET[[ASPHALT, ROAD_MARKING, SIDEWALK, CURB]] = True
+WET_SPECULAR = 0.6
+# Ego body boxes in the ego frame (Renault Zoe, 4.08 x 1.73 x 1.56 m, origin at the rear axle):
+# (x0, x1, y0, y1, z0, z1, material). The lower body, the glasshouse and the roof.
+EGO_BODY = (
+    (-0.80, 3.28, -0.86, 0.86, 0.20, 1.00, CAR_PAINT),
+    (0.05, 2.30, -0.74, 0.74, 1.00, 1.48, GLASS),
+    (0.15, 2.15, -0.70, 0.70, 1.48, 1.56, CAR_PAINT),
+)
+EGO_MIN_RANGE = 0.4  # body returns are reported inside the HDL-32E's unreliable first metre
 
 
 @dataclass
@@ -117,7 +140,9 @@ class HDL32E:
 
     ``dropout`` is the share of returns lost at random; ``detect_power`` the returned power
     (reflectivity x cos(incidence) / (range/50 m)^2) at which a return is detected with
-    probability 1 - 1/e (weaker ones are lost more often).
+    probability 1 - 1/e (weaker ones are lost more often). ``porous`` lets rays pass through
+    foliage with its material's ``transmission``; ``ego_body`` reports the returns of the car's
+    own body (:data:`EGO_BODY`) instead of removing everything inside ``ego_box``.
     """
 
     n_azimuth: int = 1080
@@ -129,8 +154,11 @@ class HDL32E:
     detect_power: float = 0.004
     intensity_sigma: float = 0.08
     ego_box: tuple[float, float, float, float, float, float] = EGO_BOX
+    porous: bool = False
+    ego_body: bool = False
 
     n_rings = 32
+    max_passes = 3  # foliage surfaces a ray may pass through before it is given up
 
     @property
     def period_s(self) -> float:
@@ -169,10 +197,17 @@ class HDL32E:
         rng: np.random.Generator,
         dynamic: Mesh | None = None,
         ego_to_map: np.ndarray | None = None,
+        start_pose: np.ndarray | None = None,
+        wet: bool = False,
     ) -> np.ndarray:
         """One revolution from pose ``sensor_to_map`` (4,4): (N,5) float32 points in the SENSOR
         frame (x, y, z, intensity 0..255, ring 0..31). ``ego_to_map`` locates the ego body for its
-        removal when the sensor is not mounted at the LIDAR_TOP calibration."""
+        removal when the sensor is not mounted at the LIDAR_TOP calibration.
+
+        With ``start_pose`` (the sensor pose one period earlier) each firing is cast from the
+        pose at its own time and reported in its own frame, not de-skewed: the sweep ends at
+        ``sensor_to_map``, as a nuScenes sweep's timestamp is the end of the rotation. ``wet``
+        makes the road surfaces mirror-like (a rain-wet date)."""
         pose = np.asarray(sensor_to_map, dtype=np.float64)
         if pose.shape != (4, 4) or not np.isfinite(pose).all():
             raise ValueError(
@@ -184,16 +219,43 @@ class HDL32E:
         offset = rng.uniform(0.0, 2 * np.pi / self.n_azimuth)
         u_drop, u_detect = rng.random((2, n), dtype=np.float32)
         range_noise, *intensity_noise = rng.standard_normal((3, n), dtype=np.float32)
+        u_pass = rng.random((self.max_passes, n), dtype=np.float32) if self.porous else None
 
         dirs = self.directions(offset)
-        dirs_map = dirs @ rot.T
-        hits = raycaster.cast(origin, dirs_map, self.max_range, dynamic)
-        cos_all = -np.einsum("ij,ij->i", hits.normal, dirs_map.astype(np.float32))
-        hit = np.flatnonzero(hits.hit)
-        r = hits.range[hit].astype(np.float64)
+        starts = None
+        if start_pose is None:
+            dirs_map = dirs @ rot.T
+        else:
+            rots, starts = _firing_poses(np.asarray(start_pose, dtype=np.float64), pose, self)
+            dirs_map = np.einsum("aij,arj->ari", rots, dirs.reshape(self.n_azimuth, -1, 3))
+            dirs_map = dirs_map.reshape(-1, 3)
+            starts = np.repeat(starts, self.n_rings, axis=0)
+        if dynamic is not None and dynamic.n_faces:
+            dynamic = raycaster.prepare(dynamic, origin, self.max_range)  # once for every pass
+        else:
+            dynamic = None
+        hits = raycaster.cast(origin, dirs_map, self.max_range, dynamic, starts)
+        rng_hit, normal, material = hits.range.astype(np.float64), hits.normal, hits.material
+        if self.porous:
+            self._through_foliage(
+                raycaster, origin, starts, dirs_map, dynamic, u_pass, rng_hit, normal, material
+            )
+        body = np.full(n, np.inf)
+        if self.ego_body:
+            body, body_mat = _ego_body_range(dirs, self._sensor_to_ego(pose, ego_to_map))
+            nearer = body < rng_hit
+            rng_hit[nearer], material[nearer] = body[nearer], body_mat[nearer]
+            normal[nearer] = -dirs_map[nearer]  # the body boxes are hit face-on enough
+        cos_all = -np.einsum("ij,ij->i", normal, dirs_map.astype(np.float32))
+        hit = np.flatnonzero(np.isfinite(rng_hit))
+        r = rng_hit[hit]
         cos_inc = np.clip(cos_all[hit], 0.0, 1.0)
-        mat = hits.material[hit]
+        mat = material[hit]
         refl, spec, retro = _REFLECTIVITY[mat], _SPECULAR[mat], _RETRO[mat]
+        if wet:
+            soaked = _WET[mat]
+            refl = np.where(soaked, 0.5 * refl, refl)
+            spec = np.where(soaked, np.maximum(spec, WET_SPECULAR), spec)
         # Diffuse (Lambertian) share plus a mirror glint that only shows near normal incidence;
         # off the glint, a mirror-like surface sends the beam away (or through glass): lost.
         glint = cos_inc**100
@@ -202,9 +264,12 @@ class HDL32E:
         p_detect = 1.0 - np.exp(-power / self.detect_power)
         p_lost = 1.0 - (1.0 - self.dropout) * (1.0 - spec * (1.0 - glint))
         r = r + self.range_sigma * range_noise[hit]
-        keep = (u_drop[hit] >= p_lost) & (u_detect[hit] < p_detect) & (r >= self.min_range)
+        on_body = np.isfinite(body[hit])
+        near = np.where(on_body, EGO_MIN_RANGE, self.min_range)
+        keep = (u_drop[hit] >= p_lost) & (u_detect[hit] < p_detect) & (r >= near)
         pts = dirs[hit] * r[:, None]
-        keep &= ~self._in_ego_box(pts, self._sensor_to_ego(pose, ego_to_map))
+        if not self.ego_body:
+            keep &= ~self._in_ego_box(pts, self._sensor_to_ego(pose, ego_to_map))
 
         falloff = 1.0 / (1.0 + (r / 80.0) ** 2)
         inten = 255.0 * (refl * (0.3 + 0.7 * cos_inc) * (1 - spec) + spec * glint) * falloff
@@ -217,6 +282,35 @@ class HDL32E:
         out[:, 3] = np.clip(np.rint(inten[keep]), 0.0, 255.0)
         out[:, 4] = hit[keep] % self.n_rings
         return out
+
+    def _through_foliage(
+        self,
+        raycaster: Raycaster,
+        origin: np.ndarray,
+        starts: np.ndarray | None,
+        dirs_map: np.ndarray,
+        dynamic: Dynamic | None,
+        u_pass: np.ndarray,
+        rng_hit: np.ndarray,
+        normal: np.ndarray,
+        material: np.ndarray,
+    ) -> None:
+        """Rays that hit a porous crown go on with its transmission, up to ``max_passes``
+        surfaces; the arrays are updated in place with the surface each ray finally returns."""
+        base = np.broadcast_to(origin, dirs_map.shape) if starts is None else starts
+        for k in range(self.max_passes):
+            through = np.flatnonzero(np.isfinite(rng_hit) & (u_pass[k] < _TRANSMISSION[material]))
+            if not len(through):
+                return
+            step = rng_hit[through] + 0.02
+            new_start = base[through] + dirs_map[through] * step[:, None]
+            left = self.max_range - step
+            hits = raycaster.cast(
+                origin, dirs_map[through], self.max_range, dynamic, new_start, left
+            )
+            rng_hit[through] = step + hits.range
+            normal[through] = hits.normal
+            material[through] = hits.material
 
     def _in_ego_box(self, pts: np.ndarray, sensor_to_ego: np.ndarray) -> np.ndarray:
         ego = pts @ sensor_to_ego[:3, :3].T + sensor_to_ego[:3, 3]
@@ -235,3 +329,41 @@ class HDL32E:
         if ego_to_map is None:
             return _SENSOR_TO_EGO
         return np.linalg.solve(np.asarray(ego_to_map, dtype=np.float64), sensor_to_map)
+
+
+def _firing_poses(
+    start: np.ndarray, end: np.ndarray, sensor: HDL32E
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n_azimuth,3,3) rotations and (n_azimuth,3) origins of each firing: the pose moves
+    from ``start`` to ``end`` at a constant rate over the rotation, the last firing at ``end``."""
+    f = (np.arange(sensor.n_azimuth) + 1.0) / sensor.n_azimuth
+    rel = Rotation.from_matrix(start[:3, :3].T @ end[:3, :3]).as_rotvec()
+    rots = start[:3, :3] @ Rotation.from_rotvec(f[:, None] * rel).as_matrix()
+    origins = start[:3, 3] + f[:, None] * (end[:3, 3] - start[:3, 3])
+    return rots, origins
+
+
+def _ego_body_range(dirs: np.ndarray, sensor_to_ego: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Range along each sensor-frame ray to the ego body's boxes (inf where none) and the
+    material hit: a slab test per box in the ego frame, where the body does not move. Only
+    rays pointing below the sensor (the body's top is 0.28 m under it) are tested."""
+    d_all = (dirs @ sensor_to_ego[:3, :3].T).astype(np.float32)
+    o = sensor_to_ego[:3, 3].astype(np.float32)
+    down = np.flatnonzero(d_all[:, 2] < -0.1)
+    d = d_all[down]
+    d = np.where(np.abs(d) < 1e-9, np.float32(1e-9), d)
+    inv = 1.0 / d
+    best = np.full(len(down), np.inf, dtype=np.float32)
+    mat = np.full(len(down), NO_MATERIAL, dtype=np.uint8)
+    for x0, x1, y0, y1, z0, z1, m in EGO_BODY:
+        t0 = (np.array([x0, y0, z0], np.float32) - o) * inv
+        t1 = (np.array([x1, y1, z1], np.float32) - o) * inv
+        lo, hi = np.minimum(t0, t1), np.maximum(t0, t1)
+        near = np.maximum(np.maximum(lo[:, 0], lo[:, 1]), lo[:, 2])
+        far = np.minimum(np.minimum(hi[:, 0], hi[:, 1]), hi[:, 2])
+        hit = (far >= near) & (near > 0) & (near < best)
+        best[hit], mat[hit] = near[hit], m
+    out = np.full(len(dirs), np.inf)
+    out_mat = np.full(len(dirs), NO_MATERIAL, dtype=np.uint8)
+    out[down], out_mat[down] = best, mat
+    return out, out_mat

@@ -37,6 +37,7 @@ from placecell.sim.nuscenes_writer import (
     write_version,
 )
 from placecell.sim.profiles import Profile, get_profile
+from placecell.sim.realism import EFFECTS, Realism
 from placecell.sim.render import SPARSE, LogResult, render_log
 from placecell.sim.world import World, rng_for
 
@@ -56,7 +57,7 @@ def read_marker(root: Path) -> dict | None:
         return None
 
 
-def _prepare(root: Path, profile: str, seed: int, sweeps: bool) -> bool:
+def _prepare(root: Path, profile: str, seed: int, sweeps: bool, realism: Realism) -> bool:
     """Check the output folder; True when the requested world is already complete there."""
     if not root.exists() or not any(root.iterdir()):
         return False
@@ -67,10 +68,12 @@ def _prepare(root: Path, profile: str, seed: int, sweeps: bool) -> bool:
             "is not empty and holds no placecell simulated world (no simulated.json)",
             "Refusing to overwrite it: pick an empty or new --out folder",
         )
-    same = (marker.get("profile"), marker.get("seed"), marker.get("sweeps")) == (
+    theirs = Realism.preset("clean", on=marker.get("effects", []))  # older worlds: clean
+    same = (marker.get("profile"), marker.get("seed"), marker.get("sweeps"), theirs) == (
         profile,
         seed,
         sweeps,
+        realism,
     )
     if same and marker.get("status") == "complete":
         return True
@@ -78,7 +81,8 @@ def _prepare(root: Path, profile: str, seed: int, sweeps: bool) -> bool:
         raise DataError(
             root,
             f"holds a simulated world of profile {marker.get('profile')!r}, seed "
-            f"{marker.get('seed')}, sweeps {marker.get('sweeps')}",
+            f"{marker.get('seed')}, sweeps {marker.get('sweeps')}, realism "
+            f"{marker.get('realism', 'clean (an older world)')}",
             "Pick another --out folder, or delete this one to replace it",
         )
     for name in OURS:  # our own half-written world with the same settings: start again
@@ -107,9 +111,12 @@ def _n_sweeps(log: LogPlan, sweeps: bool) -> int:
 _WORKER: dict = {}
 
 
-def _worker_init(profile: str, seed: int, root: str, sweeps: bool, static: dict) -> None:
+def _worker_init(
+    profile: str, seed: int, root: str, sweeps: bool, static: dict, effects: list[str]
+) -> None:
     _WORKER.update(
         profile=get_profile(profile),
+        realism=Realism.preset("clean", on=effects),
         seed=seed,
         root=Path(root),
         sweeps=sweeps,
@@ -123,7 +130,7 @@ def _worker_task(task: tuple[str, int]) -> LogResult:
     cache = _WORKER["worlds"]
     if location not in cache:
         prof = _WORKER["profile"]
-        world = World(location, prof.maps[location], _WORKER["seed"])
+        world = World(location, prof.maps[location], _WORKER["seed"], _WORKER["realism"])
         cache.clear()  # one map at a time per worker: keep memory flat
         cache[location] = (world, plan_drives(world))
     world, plans = cache[location]
@@ -175,7 +182,9 @@ def _run(
         return out
     tasks = [(loc, log.index) for loc in worlds for log in plans[loc]]
     ctx = mp.get_context("spawn")  # Embree/TBB threads do not survive fork
-    with ctx.Pool(workers, _worker_init, (prof.name, seed, str(root), sweeps, static)) as pool:
+    effects = next(iter(worlds.values())).realism.enabled()
+    init = (prof.name, seed, str(root), sweeps, static, effects)
+    with ctx.Pool(workers, _worker_init, init) as pool:
         stream = pool.imap(_worker_task, tasks)
         for loc in worlds:
 
@@ -239,16 +248,22 @@ def _tables(
     return versions
 
 
-def _readme(prof: Profile, seed: int, sweeps: bool, counts: dict) -> str:
+def _readme(prof: Profile, seed: int, sweeps: bool, realism: Realism, counts: dict) -> str:
     rows = "\n".join(f"| {m} | {c['trainval']} | {c['test']} |" for m, c in sorted(counts.items()))
     sweeps_on = "on" if sweeps else "off"
     sweeps_flag = " --sweeps" if sweeps else ""
+    on = realism.enabled()
+    flags = " --realism clean" + "".join(f" --with {e}" for e in on)
+    if len(on) * 2 >= len(EFFECTS):
+        flags = "".join(f" --without {e}" for e in EFFECTS if e not in on)
+    effects = ", ".join(on) or "none"
     sweeps_dir = ", `sweeps/LIDAR_TOP/`" if sweeps else ""
     return f"""# SIMULATED nuScenes-format LiDAR world
 
 This dataroot was **simulated** by `placecell simulate` (placecell {__version__}); it holds no
-real sensor data. Profile `{prof.name}` ({prof.description}), seed {seed}, sweeps {sweeps_on}.
-Rewrite it with `placecell simulate --profile {prof.name} --seed {seed} --out <DIR>{sweeps_flag}`.
+real sensor data. Profile `{prof.name}` ({prof.description}), seed {seed}, sweeps {sweeps_on},
+realism `{realism.name}` (street effects: {effects}). Rewrite it with
+`placecell simulate --profile {prof.name} --seed {seed} --out <DIR>{sweeps_flag}{flags}`.
 
 Layout as nuScenes v1.0: `v1.0-trainval/` and `v1.0-test/` (13 JSON tables each), `maps/` (semantic
 prior PNGs, 0.1 m per pixel), `samples/LIDAR_TOP/*.pcd.bin` (float32 x, y, z, intensity, ring in
@@ -262,14 +277,24 @@ The LiDAR is a simulated Velodyne HDL-32E ({prof.n_azimuth} azimuth steps) ray c
 
 
 def simulate(
-    profile: str, seed: int, out: Path, sweeps: bool = False, workers: int | None = None
+    profile: str,
+    seed: int,
+    out: Path,
+    sweeps: bool = False,
+    workers: int | None = None,
+    realism: Realism | None = None,
 ) -> Path:
     """Write (or find complete) the simulated world ``profile`` / ``seed`` under ``out``; returns
-    the dataroot. ``workers`` processes render logs (None: one for small jobs, else every CPU)."""
+    the dataroot. ``workers`` processes render logs (None: one for small jobs, else every CPU);
+    ``realism`` picks the street effects (None: all of them)."""
     prof = get_profile(profile)
     root = Path(out)
-    if _prepare(root, prof.name, int(seed), bool(sweeps)):
-        info(f"[green]{root}[/green]: simulated world '{prof.name}' seed {seed} is already there")
+    realism = Realism() if realism is None else realism
+    if _prepare(root, prof.name, int(seed), bool(sweeps), realism):
+        info(
+            f"[green]{root}[/green]: simulated world '{prof.name}' seed {seed} "
+            f"({realism.name}) is already there"
+        )
         return root
     root.mkdir(parents=True, exist_ok=True)
     marker = {
@@ -278,10 +303,12 @@ def simulate(
         "profile": prof.name,
         "seed": int(seed),
         "sweeps": bool(sweeps),
+        "realism": realism.name,
+        "effects": realism.enabled(),
         "status": "writing",
     }
     _write_marker(root, marker)
-    worlds = {loc: World(loc, prof.maps[loc], int(seed)) for loc in sorted(prof.maps)}
+    worlds = {loc: World(loc, prof.maps[loc], int(seed), realism) for loc in sorted(prof.maps)}
     plans = {loc: plan_drives(w) for loc, w in worlds.items()}
     total = sum(_n_sweeps(log, sweeps) for logs in plans.values() for log in logs)
     if workers is None:
@@ -302,7 +329,7 @@ def simulate(
         loc: {s: sum(log.n_keyframes for log in plans[loc] if log.split == s) for s in VERSIONS}
         for loc in worlds
     }
-    (root / "README.md").write_text(_readme(prof, int(seed), bool(sweeps), counts))
+    (root / "README.md").write_text(_readme(prof, int(seed), bool(sweeps), realism, counts))
     marker.update(
         status="complete",
         keyframes=counts,

@@ -21,6 +21,7 @@ from placecell.sim.meshes import (
     CURB,
     FENCE,
     FOLIAGE,
+    LEAVES,
     METAL,
     ROAD_MARKING,
     SIDEWALK,
@@ -28,7 +29,16 @@ from placecell.sim.meshes import (
     Mesh,
     box,
 )
-from placecell.sim.props import CARS, CROWN, PARKED_CARS, POLE, TRUNK, instances
+from placecell.sim.props import (
+    CARS,
+    CROWN,
+    PARKED_CARS,
+    POLE,
+    STREET_PARKED,
+    TRUNK,
+    AgentBox,
+    instances,
+)
 from placecell.sim.roads import PARKING_WIDTH, arclength, offset_line, point_at, resample, tangents
 
 __all__ = ["Street", "KERB"]
@@ -91,6 +101,9 @@ SIGN_POST = Mesh.merge(
 )
 FENCE_PANEL = _template([((0.0, 0.0), 0.0, (2.5, 0.05, 1.6), FENCE)])
 HEDGE = _template([((0.0, 0.0), 0.0, (2.5, 0.8, 1.0), FOLIAGE)])
+HEDGE_LEAF_ON = 0.15  # an evergreen hedge passes as much light as a dense crown in leaf
+PARKED_AGENT = 1_000_000  # annotation ids of parked cars: this plus the parking slot
+OCCUPANCY = (0.6, 0.9)  # kerb occupancy on a date with the parked-cars effect
 
 
 class Street:
@@ -282,11 +295,11 @@ class Street:
         ok = self.world.free(xy, self.occupied)
         yaw = yaw + np.pi / 2  # panels run along the street
         hedge = rng.random(len(xy)) < (0.5 if lay.ground == "grass" else 0.1)
+        hedges = self._place(HEDGE, xy[ok & hedge], yaw[ok & hedge], 0.0)
+        if self.world.realism.vegetation and hedges.n_faces:
+            hedges.material[:] = LEAVES[HEDGE_LEAF_ON]
         return Mesh.merge(
-            [
-                self._place(FENCE_PANEL, xy[ok & ~hedge], yaw[ok & ~hedge], 0.0),
-                self._place(HEDGE, xy[ok & hedge], yaw[ok & hedge], 0.0),
-            ]
+            [self._place(FENCE_PANEL, xy[ok & ~hedge], yaw[ok & ~hedge], 0.0), hedges]
         )
 
     # ---- trees ----------------------------------------------------------------------------------
@@ -315,8 +328,11 @@ class Street:
             "growth": rng.uniform(0.06, 0.25, n),
         }
 
-    def trees_mesh(self, frac: float) -> Mesh:
-        """Trunks and crowns with the crown radius grown to ``frac`` of the date span."""
+    def trees_mesh(
+        self, frac: float, crowns: np.ndarray | None = None, sway: np.ndarray | None = None
+    ) -> Mesh:
+        """Trunks and crowns with the crown radius grown to ``frac`` of the date span;
+        ``crowns`` (n,) gives each crown a material (porous foliage), ``sway`` (n,2) moves it."""
         t = self.trees
         if not len(t["xy"]):
             return Mesh.empty()
@@ -330,8 +346,10 @@ class Street:
             np.column_stack([t["trunk_r"], t["trunk_r"], t["trunk_h"] + 0.5 * rz]),
         )
         centre = base + np.column_stack([np.zeros((len(r), 2)), t["trunk_h"] + 0.8 * rz])
-        crowns = instances(CROWN, centre, t["yaw"], np.column_stack([r, r, rz]))
-        return Mesh.merge([trunks, crowns])
+        if sway is not None:
+            centre[:, :2] += sway
+        leaves = instances(CROWN, centre, t["yaw"], np.column_stack([r, r, rz]), crowns)
+        return Mesh.merge([trunks, leaves])
 
     # ---- parked cars --------------------------------------------------------------------------
 
@@ -361,12 +379,16 @@ class Street:
         ok = self.world.off_carriageway(xy, 1.2, skip_road=owner)  # not on a crossing road
         return {"xy": xy[ok], "yaw": yaw[ok]}
 
-    def parked_mesh(self, rng: np.random.Generator) -> Mesh:
-        """The cars parked on one day: each slot taken with the layout's occupancy."""
+    def parked(self, rng: np.random.Generator, street: bool = False) -> tuple[Mesh, list[AgentBox]]:
+        """The cars parked on one day, and their boxes: each slot taken with the layout's
+        occupancy, or (``street``) with a kerb occupancy drawn for the day and a nuScenes-like
+        mix of vans and trucks."""
         xy, yaw = self.slots["xy"], self.slots["yaw"]
         n = len(xy)
-        taken = rng.random(n) < self.world.layout.parked_occupancy
-        model = rng.integers(len(PARKED_CARS), size=n)
+        occupancy = rng.uniform(*OCCUPANCY) if street else self.world.layout.parked_occupancy
+        models = STREET_PARKED if street else PARKED_CARS
+        taken = rng.random(n) < occupancy
+        model = rng.integers(len(models), size=n)
         tan = np.column_stack([np.cos(yaw), np.sin(yaw)])
         pos = (
             xy
@@ -374,10 +396,23 @@ class Street:
             + tan[:, ::-1] * [1, -1] * rng.uniform(-0.15, 0.15, (n, 1))
         )
         yaw = yaw + rng.normal(0.0, 0.03, n)
-        parts = []
-        for k, name in enumerate(PARKED_CARS):
+        z = self._z(pos)
+        parts, boxes = [], []
+        for k, name in enumerate(models):
             sel = taken & (model == k)
-            parts.append(
-                instances(CARS[name].mesh, np.column_stack([pos[sel], self._z(pos[sel])]), yaw[sel])
-            )
-        return Mesh.merge(parts)
+            parts.append(instances(CARS[name].mesh, np.column_stack([pos[sel], z[sel]]), yaw[sel]))
+            if street:
+                length, width, height = CARS[name].size
+                boxes += [
+                    AgentBox(
+                        PARKED_AGENT + int(i),
+                        CARS[name].category,
+                        np.array([pos[i, 0], pos[i, 1], z[i] + height / 2]),
+                        (width, length, height),
+                        float(yaw[i]),
+                        False,
+                        "vehicle.parked",
+                    )
+                    for i in np.flatnonzero(sel)
+                ]
+        return Mesh.merge(parts), boxes

@@ -24,17 +24,25 @@ import numpy as np
 
 from placecell.sim.drives import ScenePlan
 from placecell.sim.meshes import Mesh
-from placecell.sim.props import CARS, PEDESTRIAN, PEDESTRIAN_SIZE, instances
+from placecell.sim.props import CARS, PEDESTRIAN, PEDESTRIAN_SIZE, AgentBox, instances
 from placecell.sim.roads import arclength, offset_line, point_at, tangents
 from placecell.sim.street import KERB
 
-__all__ = ["Agent", "AgentBox", "SceneTraffic"]
+__all__ = ["Agent", "SceneTraffic"]
 
 NEAR_ROAD = 70.0  # roads this close to the ego's path get traffic
 VISIBLE = 80.0  # agents farther than this from the sensor are not meshed
 ANNOTATE = 50.0  # ... nor annotated (nuScenes annotates within about 50 m)
 TRAFFIC_MODELS = ("sedan", "sedan", "hatchback", "suv", "suv", "van", "truck", "bus")
 DENSITY = {"paved": (14, 22), "grass": (9, 12)}  # (cars, pedestrians) per scene by ground type
+# With the traffic effect: (cars, pedestrians, cyclists) per scene, set so that a keyframe sees
+# about nuScenes' share of moving road users within 50 m; vehicles in nuScenes' class mix.
+STREET_DENSITY = {"paved": (60, 36, 8), "grass": (40, 22, 5)}
+STREET_MODELS = (
+    ("sedan",) * 10 + ("hatchback",) * 6 + ("suv",) * 10 + ("van",) * 4 + ("truck",) * 5 + ("bus",)
+)
+ESCORT_PROB, ESCORT_SECONDS, ESCORT_LAG = 0.6, (4.0, 12.0), (-6.0, 6.0)
+CYCLIST_SPEED = (3.5, 6.5)
 
 
 @dataclass
@@ -63,18 +71,6 @@ class Agent:
         return xy, np.arctan2(d[:, 1], d[:, 0]), present
 
 
-@dataclass
-class AgentBox:
-    """One annotation: agent index in the scene, category, centre, size (w, l, h), yaw, speed."""
-
-    agent: int
-    category: str
-    center: np.ndarray
-    size: tuple[float, float, float]
-    yaw: float
-    moving: bool
-
-
 class SceneTraffic:
     """The traffic of one scene, drawn from the scene's own seed."""
 
@@ -85,12 +81,18 @@ class SceneTraffic:
         self.t0 = int(scene.t_us[0])
         self._tau = (scene.t_us - self.t0) / 1e6
         roads = self._near_roads()
-        n_cars, n_peds = DENSITY["paved" if world.layout.ground == "paved" else "grass"]
+        ground = "paved" if world.layout.ground == "paved" else "grass"
+        street = world.realism.traffic
+        n_cars, n_peds, n_cycles = STREET_DENSITY[ground] if street else (*DENSITY[ground], 0)
+        self.models = STREET_MODELS if street else TRAFFIC_MODELS
         self.agents: list[Agent] = []
         self._tracks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         if roads:
             self._spawn(rng, roads, n_cars, self._car)
             self._spawn(rng, roads, n_peds, self._pedestrian)
+            self._spawn(rng, roads, n_cycles, self._cyclist)
+        if street and rng.random() < ESCORT_PROB:
+            self._escort(rng)
 
     def _near_roads(self) -> list[int]:
         net = self.world.network
@@ -115,7 +117,12 @@ class SceneTraffic:
                 self._tracks.append(track)
                 n -= 1
 
-    def _clear(self, agent: Agent, track: tuple[np.ndarray, np.ndarray, np.ndarray]) -> bool:
+    def _clear(
+        self,
+        agent: Agent,
+        track: tuple[np.ndarray, np.ndarray, np.ndarray],
+        along_reach: float | None = None,
+    ) -> bool:
         """True if the agent never overlaps the ego's body (checked at every sweep, in the ego
         frame: the body spans about -1..3.1 m along and +-0.9 m across)."""
         xy, _, present = track
@@ -123,6 +130,8 @@ class SceneTraffic:
         c, s = np.cos(self.scene.yaw), np.sin(self.scene.yaw)
         along, across = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
         reach = (3.0, 1.5) if agent.kind == "pedestrian" else (5.5, 2.4)
+        if along_reach is not None:
+            reach = (along_reach, 2.6)
         return not np.any(present & (np.abs(along - 1.05) < reach[0]) & (np.abs(across) < reach[1]))
 
     def _car(self, rng: np.random.Generator, road: int) -> Agent | None:
@@ -139,9 +148,50 @@ class SceneTraffic:
             nxt_line,
         ]
         line = np.vstack(legs)
-        kind = str(rng.choice(TRAFFIC_MODELS))
+        kind = str(rng.choice(self.models))
         length = float(arclength(legs[0])[-1])
         return Agent(kind, line, float(rng.uniform(0.0, length)), float(rng.uniform(3.0, 11.0)))
+
+    def _cyclist(self, rng: np.random.Generator, road: int) -> Agent | None:
+        """A cyclist along the kerb-side lane, at urban cycling speed."""
+        net = self.world.network
+        direction = int(rng.choice([-1, 1]))
+        lanes = net.roads[road].lanes
+        kerbward = -net.drive_side * 0.3 * net.lane_width  # towards the kerb of its direction
+        line = net.lane_line(road, direction, lanes - 1, kerbward)
+        if len(line) < 2:
+            return None
+        s0 = float(rng.uniform(0.0, arclength(line)[-1]))
+        return Agent("cyclist", line, s0, float(rng.uniform(*CYCLIST_SPEED)))
+
+    def _escort(self, rng: np.random.Generator) -> None:
+        """A truck or bus beside the ego in the adjacent lane of its direction (or ahead in its
+        own lane on a road with one lane each way), keeping pace for a few seconds."""
+        scene, net = self.scene, self.world.network
+        n = len(scene.t_us)
+        span = int(rng.uniform(*ESCORT_SECONDS) * 20)
+        first = int(rng.integers(0, max(n - span, 1)))
+        kind = "bus" if rng.random() < 0.14 else "truck"  # bus 14.5 k, truck 88.5 k boxes
+        lag = float(rng.uniform(*ESCORT_LAG))
+        tree, ids, _ = self.world._centre_index
+        dist, near = tree.query(scene.xyz[first, :2])
+        road = net.roads[int(ids[near])]
+        c, s = np.cos(scene.yaw), np.sin(scene.yaw)
+        fwd, left = np.column_stack([c, s]), np.column_stack([-s, c])
+        if road.lanes > 1:
+            inner = dist < net.lane_width  # then the adjacent lane is further from the centre
+            side = -net.drive_side * (1.0 if inner else -1.0)
+            xy = scene.xyz[:, :2] + side * net.lane_width * left + lag * fwd
+        else:
+            length = CARS[kind].size[0]
+            xy = scene.xyz[:, :2] + (length / 2 + 5.0 + abs(lag)) * fwd
+        present = np.zeros(n, dtype=bool)
+        present[first : first + span] = True
+        agent = Agent(kind, xy[present] if present.sum() > 1 else xy, 0.0, 1.0)
+        track = (xy, scene.yaw.copy(), present)
+        if self._clear(agent, track, CARS[kind].size[0] / 2 + 3.1):
+            self.agents.append(agent)
+            self._tracks.append(track)
 
     def _pedestrian(self, rng: np.random.Generator, road: int) -> Agent | None:
         net = self.world.network

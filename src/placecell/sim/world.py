@@ -28,9 +28,13 @@ from placecell.sim.buildings import Buildings
 from placecell.sim.layouts import LAYOUTS, LOCATIONS, Layout
 from placecell.sim.meshes import Mesh
 from placecell.sim.profiles import MapProfile
+from placecell.sim.props import AgentBox
+from placecell.sim.realism import Realism
 from placecell.sim.roads import RoadNetwork, grid_network, resample
 from placecell.sim.street import Street
 from placecell.sim.terrain import Terrain
+from placecell.sim.vegetation import crown_materials, crown_sway
+from placecell.sim.works import Works
 
 __all__ = ["World", "rng_for"]
 
@@ -43,9 +47,12 @@ def rng_for(seed: int, *parts: str | int) -> np.random.Generator:
 
 
 class World:
-    """A map of ``location`` sized by ``profile`` (:class:`MapProfile`), drawn from ``seed``."""
+    """A map of ``location`` sized by ``profile`` (:class:`MapProfile`), drawn from ``seed``,
+    with the street effects of ``realism`` (all of them by default)."""
 
-    def __init__(self, location: str, profile: MapProfile, seed: int) -> None:
+    def __init__(
+        self, location: str, profile: MapProfile, seed: int, realism: Realism | None = None
+    ) -> None:
         if location not in LAYOUTS:
             raise ValueError(f"unknown location {location!r}; known: {', '.join(LOCATIONS)}")
         self.location = location
@@ -53,6 +60,7 @@ class World:
         self.layout: Layout = LAYOUTS[location]
         self.profile = profile
         self.seed = int(seed)
+        self.realism = Realism() if realism is None else realism
         self.extent = tuple(float(v) for v in profile.extent)
         self.network: RoadNetwork = grid_network(self.layout, self.extent, self.rng("network"))
         lay = self.layout
@@ -196,10 +204,51 @@ class World:
         ground = self.terrain.mesh(self.extent, self.layout.ground, self.rng("ground"))
         return Mesh.merge([ground, self.street.fixed_mesh()])
 
+    @cached_property
+    def works(self) -> Works:
+        return Works(self, self.rng("works"))
+
+    def _trees(self, date_index: int) -> Mesh:
+        frac = self.day(date_index) / self.span_days
+        if not self.realism.vegetation:
+            return self.street.trees_mesh(frac)
+        n = len(self.street.trees["xy"])
+        crowns = crown_materials(
+            self.location,
+            self.dates[date_index],
+            n,
+            self.rng("crowns"),
+            self.rng("bare", date_index),
+        )
+        sway = crown_sway(n, self.street.trees["crown"], self.rng("sway", date_index))
+        return self.street.trees_mesh(frac, crowns, sway)
+
+    def _changing(self, date_index: int) -> tuple[list[Mesh], list[AgentBox]]:
+        """What changes from date to date: parked cars, works and furniture (and their boxes)."""
+        parked, boxes = self.street.parked(
+            self.rng("parked", date_index), street=self.realism.parked_cars
+        )
+        meshes = [parked]
+        if self.realism.construction or self.realism.furniture:
+            works, more = self.works.on(
+                self.day(date_index),
+                self.rng("furniture", date_index),
+                construction=self.realism.construction,
+                furniture=self.realism.furniture,
+            )
+            meshes.append(works)
+            boxes += more
+        return meshes, boxes
+
+    def static_boxes(self, date_index: int) -> list[AgentBox]:
+        """Annotation boxes of the static objects on date ``date_index`` (parked cars, cones,
+        barriers, bins); empty for a clean world."""
+        return self._changing(date_index)[1]
+
     def static_mesh(self, date_index: int) -> Mesh:
         """The static scene on log date ``date_index``: fixed parts, the buildings standing that
         day (construction fences where one is yet to come or was torn down), the trees at that
-        day's size and that day's parked cars."""
+        day's size and that day's parked cars, works and furniture."""
         if not 0 <= date_index < len(self.dates):
             raise IndexError(f"date_index {date_index} outside 0..{len(self.dates) - 1}")
         day = self.day(date_index)
@@ -207,7 +256,7 @@ class World:
             [
                 self._base_mesh,
                 self.buildings.mesh(day),
-                self.street.trees_mesh(day / self.span_days),
-                self.street.parked_mesh(self.rng("parked", date_index)),
+                self._trees(date_index),
+                *self._changing(date_index)[0],
             ]
         )

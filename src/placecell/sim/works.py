@@ -1,0 +1,177 @@
+"""Things along the kerb that come and go between dates: street works (traffic cones on the road
+edge, concrete barriers on the sidewalk) and movable furniture (bins, sandwich boards).
+
+Works zones are planned once per map, each on one side of a road for 2-10 weeks; a date shows
+the zones open that day. Their density is set so that a keyframe sees about as many barriers
+and cones within 50 m as a nuScenes keyframe does (4.5 and 2.9). Furniture stands on fixed
+spots every 25 m of kerb; each spot holds a bin or a board on half of the dates, never twice in
+quite the same place. Cones, barriers and bins are annotated (``movable_object.*``).
+
+>>> from placecell.sim.profiles import get_profile
+>>> from placecell.sim.world import World
+>>> w = World("boston-seaport", get_profile("tiny").maps["boston-seaport"], 0)
+>>> mesh, boxes = Works(w, w.rng("works")).on(10.0, w.rng("furniture", 0))
+>>> mesh.n_faces > 0
+True
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from placecell.sim.meshes import Mesh
+from placecell.sim.props import (
+    BARRIER,
+    BARRIER_SIZE,
+    BIN,
+    BIN_SIZE,
+    BOARD,
+    CONE,
+    CONE_SIZE,
+    AgentBox,
+    instances,
+)
+from placecell.sim.roads import arclength, point_at, tangents
+
+__all__ = ["Works"]
+
+ZONES_PER_KM = 1.0  # works zones open at any time per km of road
+ZONE_LENGTH = (20.0, 60.0)
+ZONE_DAYS = (14.0, 70.0)
+CONE_SPACING, BARRIER_SPACING = 4.0, 2.0
+FURNITURE_SPACING, FURNITURE_PRESENT = 25.0, 0.5
+WORKS_AGENT, FURNITURE_AGENT = 2_000_000, 3_000_000
+KERB = 0.15
+
+
+class Works:
+    """The works zones and furniture spots of one map (``rng``: the map's works stream)."""
+
+    def __init__(self, world, rng: np.random.Generator) -> None:
+        self.world = world
+        net = world.network
+        self.lines = [self._trimmed(ri) for ri in range(len(net.roads))]
+        lengths = np.array([arclength(line)[-1] if len(line) > 1 else 0.0 for line in self.lines])
+        km = float(lengths.sum()) / 1000.0
+        span = world.span_days
+        mean_days = 0.5 * sum(ZONE_DAYS)
+        n = int(rng.poisson(ZONES_PER_KM * km * (span + mean_days) / mean_days))
+        usable = np.flatnonzero(lengths > ZONE_LENGTH[0] + 4.0)
+        self.zones = []
+        for _ in range(n if len(usable) else 0):
+            ri = int(rng.choice(usable))
+            length = min(float(rng.uniform(*ZONE_LENGTH)), lengths[ri] - 2.0)
+            s0 = float(rng.uniform(1.0, lengths[ri] - length - 1.0))
+            start = float(rng.uniform(-mean_days, span))
+            days = float(rng.uniform(*ZONE_DAYS))
+            self.zones.append((ri, float(rng.choice([-1.0, 1.0])), s0, length, start, start + days))
+        self.spots = self._furniture_spots(rng)
+
+    def _trimmed(self, ri: int) -> np.ndarray:
+        net = self.world.network
+        road = net.roads[ri]
+        cum = arclength(road.line)
+        a, b = net.radius[road.u] + 3.0, cum[-1] - net.radius[road.v] - 3.0
+        if b - a < 2.0:
+            return np.zeros((0, 2))
+        return point_at(road.line, np.linspace(a, b, max(int(b - a), 1) + 1), cum)
+
+    def _along(self, ri: int, side: float, s: np.ndarray, offset: float) -> tuple:
+        """Points ``offset`` m to ``side`` of road ``ri``'s centre at arclengths ``s``, and the
+        road's heading there."""
+        line = self.lines[ri]
+        cum, t = arclength(line), tangents(line)
+        idx = np.minimum(np.searchsorted(cum, s), len(cum) - 1)
+        xy = point_at(line, s, cum) + side * offset * np.stack([-t[idx, 1], t[idx, 0]], 1)
+        return xy, np.arctan2(t[idx, 1], t[idx, 0])
+
+    def _furniture_spots(self, rng: np.random.Generator) -> list[tuple[int, float, float, float]]:
+        net = self.world.network
+        spots = []
+        for ri, line in enumerate(self.lines):
+            if len(line) < 2:
+                continue
+            length = float(arclength(line)[-1])
+            for side in (-1.0, 1.0):
+                for s in np.arange(rng.uniform(0, FURNITURE_SPACING), length, FURNITURE_SPACING):
+                    depth = net.half_width(ri) + net.sidewalk * rng.uniform(0.15, 0.85)
+                    spots.append((ri, side, float(s), float(depth)))
+        return spots
+
+    def on(
+        self,
+        day: float,
+        rng: np.random.Generator,
+        construction: bool = True,
+        furniture: bool = True,
+    ) -> tuple[Mesh, list[AgentBox]]:
+        """Mesh and boxes of the works open on ``day`` (days since the first date) and of the
+        furniture out on that date (``rng``: the date's furniture stream)."""
+        world, net = self.world, self.world.network
+        parts: list[Mesh] = []
+        boxes: list[AgentBox] = []
+        for k, (ri, side, s0, length, start, end) in enumerate(self.zones):
+            if not (construction and start <= day < end):
+                continue
+            road = net.roads[ri]
+            edge = road.lanes * net.lane_width + 0.1 if road.parking else net.half_width(ri) - 0.3
+            for j, (template, size, spacing, offset, lift, cat) in enumerate(
+                (
+                    (CONE, CONE_SIZE, CONE_SPACING, edge, 0.0, "movable_object.trafficcone"),
+                    (
+                        BARRIER,
+                        BARRIER_SIZE,
+                        BARRIER_SPACING,
+                        net.half_width(ri) + 0.4,
+                        KERB,
+                        "movable_object.barrier",
+                    ),
+                )
+            ):
+                s = np.arange(s0, s0 + length, spacing)
+                xy, yaw = self._along(ri, side, s, offset)
+                ok = world.off_carriageway(xy, 0.0) if j == 1 else np.ones(len(xy), dtype=bool)
+                xy, yaw = xy[ok], yaw[ok]
+                z = world.terrain.height(xy) + lift
+                parts.append(instances(template, np.column_stack([xy, z]), yaw))
+                base = WORKS_AGENT + 1000 * (2 * k + j)
+                boxes += [
+                    AgentBox(
+                        base + i, cat, np.array([*xy[i], z[i] + size[2] / 2]), size, yaw[i], False
+                    )
+                    for i in range(len(xy))
+                ]
+        if not furniture:
+            return Mesh.merge(parts), boxes
+        present = rng.random(len(self.spots)) < FURNITURE_PRESENT
+        kind = rng.random(len(self.spots)) < 0.6  # a bin, else a sandwich board
+        shift = rng.uniform(-2.0, 2.0, len(self.spots))
+        for want, template in ((True, BIN), (False, BOARD)):
+            idx = np.flatnonzero(present & (kind == want))
+            if not len(idx):
+                continue
+            pts = [self._along(*self._spot(i, shift[i])) for i in idx]
+            xy = np.vstack([p[0] for p in pts])
+            yaw = np.concatenate([p[1] for p in pts])
+            ok = world.off_carriageway(xy, 0.0)
+            xy, yaw, idx = xy[ok], yaw[ok], idx[ok]
+            z = world.terrain.height(xy) + KERB
+            parts.append(instances(template, np.column_stack([xy, z]), yaw))
+            if want:
+                boxes += [
+                    AgentBox(
+                        FURNITURE_AGENT + int(i),
+                        "movable_object.pushable_pullable",
+                        np.array([*xy[m], z[m] + BIN_SIZE[2] / 2]),
+                        BIN_SIZE,
+                        float(yaw[m]),
+                        False,
+                    )
+                    for m, i in enumerate(idx)
+                ]
+        return Mesh.merge(parts), boxes
+
+    def _spot(self, i: int, shift: float) -> tuple[int, float, np.ndarray, float]:
+        ri, side, s, depth = self.spots[i]
+        length = float(arclength(self.lines[ri])[-1])
+        return ri, side, np.array([min(max(s + shift, 0.0), length)]), depth

@@ -1,0 +1,172 @@
+"""The calibration study of the simulator: how much each street effect costs the methods.
+
+For each variant of the world (``street``: every effect; ``clean``: none; ``no-<effect>``: all
+but one) the study simulates the world, scores Scan Context under each protocol and, for the
+variants named in ``models``, trains the lite model with both objectives for a fixed budget and
+scores it the same way. Every number is recomputed from the evaluation's ``retrievals.csv``.
+Worlds are reused when complete and can be deleted after scoring (``keep_worlds=False``) so that a
+10 GB benchmark world never waits beside the next one. The study folder is resumable: a variant
+whose evaluations exist is read back, not redone.
+
+Example::
+
+    result = run_realism(Path("runs/realism"), profile="small", variants=["street", "clean"])
+    columns, rows = realism_table(result)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from placecell import __version__
+from placecell.config import Config, load_config
+from placecell.console import info
+from placecell.data import open_dataset
+from placecell.evaluation.evaluate import recompute_from_csv
+from placecell.evaluation.scan_context import evaluate_scan_context
+from placecell.evaluation.schema import MEAN, RECALL_1, value
+from placecell.places.protocols import make_split
+from placecell.sim.realism import EFFECTS, Realism
+from placecell.sim.simulate import read_marker, simulate
+from placecell.studies import provenance
+from placecell.studies.runner import ensure_run
+
+__all__ = ["run_realism", "variant", "VARIANTS", "RADII", "OBJECTIVES"]
+
+RADII = (2.0, 9.0, 18.0)
+PROTOCOLS = ("paper", "autoplace")
+OBJECTIVES = {"classification": "lite", "contrastive": "lite-contrastive"}
+VARIANTS = ("street", "clean", *(f"no-{e}" for e in EFFECTS))
+
+
+def variant(name: str) -> Realism:
+    """``street``, ``clean`` or ``no-<effect>`` as a :class:`Realism`; a clear error otherwise."""
+    if name in ("street", "clean"):
+        return Realism.preset(name)
+    if name.startswith("no-") and name[3:] in EFFECTS:
+        return Realism.preset("street", off=[name[3:]])
+    raise ValueError(f"unknown variant {name!r}; choose from {', '.join(VARIANTS)}")
+
+
+def _recalls(eval_dir: Path, query_set: str) -> dict[str, float | None]:
+    """Mean Recall@1 at :data:`RADII`, recomputed from ``retrievals.csv``."""
+    metrics = recompute_from_csv(eval_dir / "retrievals.csv")
+    mean = metrics["sets"][query_set][MEAN]
+    return {f"{r:g}": value(mean, r, RECALL_1) for r in RADII}
+
+
+def _scan_context(root: Path, protocol: str, out: Path) -> None:
+    if (out / "retrievals.csv").is_file():
+        return
+    dataset = open_dataset(root)
+    split = make_split(dataset.records, protocol, 1.0, "keyframe")
+    cfg_eval = Config.model_validate({"data": {"protocol": protocol}}).eval
+    evaluate_scan_context(dataset, split, cfg_eval, out)
+
+
+def _world_stats(root: Path) -> dict[str, Any]:
+    """Points per sweep and annotations per keyframe of a written world."""
+    marker = read_marker(root) or {}
+    boxes = keyframes = 0
+    for version in ("v1.0-trainval", "v1.0-test"):
+        table = root / version / "sample_annotation.json"
+        if table.is_file():
+            boxes += len(json.loads(table.read_text()))
+        keyframes += sum(
+            c.get(version.split("-")[1], 0) for c in marker.get("keyframes", {}).values()
+        )
+    sweeps = max(int(marker.get("sweeps_written", 0)), 1)
+    return {
+        "points_per_sweep": round(int(marker.get("points", 0)) / sweeps),
+        "boxes_per_keyframe": round(boxes / max(keyframes, 1), 1),
+        "keyframes": keyframes,
+        "gigabytes": round(int(marker.get("bytes", 0)) / 1e9, 2),
+    }
+
+
+def _models(
+    root: Path, folder: Path, overrides: Sequence[str], query_set: str
+) -> dict[str, dict[str, dict[str, float | None]]]:
+    """Both objectives under both protocols, each a fixed-budget run in ``folder``."""
+    out: dict[str, dict[str, dict[str, float | None]]] = {}
+    for objective, preset in OBJECTIVES.items():
+        for protocol in PROTOCOLS:
+            cfg = load_config(
+                preset, [f"data.dataroot={root.resolve()}", f"data.protocol={protocol}", *overrides]
+            )
+            done = ensure_run(cfg, folder, f"{objective}-{protocol}")
+            out.setdefault(objective, {})[protocol] = _recalls(done.eval_json.parent, query_set)
+    return out
+
+
+def run_realism(
+    out: Path,
+    profile: str = "small",
+    seed: int = 0,
+    variants: Sequence[str] = VARIANTS,
+    models: Sequence[str] = (),
+    model_overrides: Sequence[str] = ("train.epochs=3",),
+    keep_worlds: bool = True,
+    query_set: str = "val",
+    command: str = "",
+) -> dict[str, Any]:
+    """Simulate and score every variant; writes ``realism.json`` after each one and returns it."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in list(variants) + list(models):
+        variant(name)  # unknown names fail before hours of work
+    path = out / "realism.json"
+    result: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    result.update(
+        profile=profile,
+        seed=seed,
+        query_set=query_set,
+        radii=list(RADII),
+        protocols=list(PROTOCOLS),
+        model_overrides=list(model_overrides),
+        placecell_version=__version__,
+        machine=provenance.machine(),
+        command=command,
+    )
+    rows = result.setdefault("variants", {})
+    for name in variants:
+        realism = variant(name)
+        root = out / "worlds" / name
+        row = rows.get(name, {})
+        scored = all(
+            (out / name / f"scan-context-{p}" / "retrievals.csv").is_file() for p in PROTOCOLS
+        )
+        if not scored:
+            info(f"[bold]{name}[/bold]: simulating the {profile} world ({realism.name})")
+            started = time.perf_counter()
+            simulate(profile, seed, root, realism=realism)
+            row["simulate_seconds"] = row.get("simulate_seconds") or round(
+                time.perf_counter() - started, 1
+            )
+            row["world"] = _world_stats(root)
+            row["cpus"] = os.cpu_count()
+            for protocol in PROTOCOLS:
+                _scan_context(root, protocol, out / name / f"scan-context-{protocol}")
+        row["effects_off"] = [e for e in EFFECTS if not getattr(realism, e)]
+        row["scan_context"] = {
+            p: _recalls(out / name / f"scan-context-{p}", query_set) for p in PROTOCOLS
+        }
+        if name in models:
+            row["models"] = _models(root, out / name, model_overrides, query_set)
+        rows[name] = row
+        _write(path, result)
+        if not keep_worlds and root.exists():
+            shutil.rmtree(root)
+    return result
+
+
+def _write(path: Path, result: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)

@@ -1,0 +1,46 @@
+"""``placecell bench realism`` on the tiny world: two variants, Scan Context under both
+protocols, numbers recomputed from retrievals.csv, the table and the pictures."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from placecell.evaluation.evaluate import recompute_from_csv
+from placecell.studies.realism import PROTOCOLS, run_realism, variant
+from placecell.studies.realism_report import place_pictures, realism_table, write_realism
+
+
+def test_variants_are_named_clearly():
+    assert variant("no-vegetation").vegetation is False
+    assert variant("clean").enabled() == []
+    with pytest.raises(ValueError, match="unknown variant 'no-rain'"):
+        variant("no-rain")
+
+
+def test_realism_study_on_the_tiny_world(tmp_path):
+    out = tmp_path / "study"
+    result = run_realism(out, profile="tiny", variants=["street", "clean"], command="test")
+    rows = result["variants"]
+    assert set(rows) == {"street", "clean"}
+    assert rows["clean"]["effects_off"] and not rows["street"]["effects_off"]
+    for name, row in rows.items():
+        assert row["world"]["points_per_sweep"] > 1000
+        for protocol in PROTOCOLS:
+            again = recompute_from_csv(out / name / f"scan-context-{protocol}" / "retrievals.csv")
+            mean = again["sets"]["val"]["mean"]["radii"]
+            assert row["scan_context"][protocol]["9"] == mean["9"]["recall@1"]
+    assert (
+        rows["street"]["world"]["boxes_per_keyframe"] > rows["clean"]["world"]["boxes_per_keyframe"]
+    )
+    saved = json.loads((out / "realism.json").read_text())
+    assert saved["variants"] == json.loads(json.dumps(rows))
+    # resuming reads the evaluations back instead of simulating again
+    again = run_realism(out, profile="tiny", variants=["street", "clean"], command="test")
+    assert again["variants"]["street"]["scan_context"] == rows["street"]["scan_context"]
+    columns, table = realism_table(result)
+    assert "autoplace R@1 9 m" in columns and len(table) == 2
+    assert "| street |" in write_realism(result, out).read_text()
+    pictures = place_pictures(out, profile="tiny", location="boston-seaport")
+    assert all(p.stat().st_size > 10_000 for p in pictures)
