@@ -216,3 +216,38 @@ def test_traffic_at_nuscenes_density_with_cyclists_and_escorts():
     w = world(only("traffic"))
     kinds = {a.kind for s in plan_drives(w)[0].scenes for a in SceneTraffic(w, s).agents}
     assert "cyclist" in kinds and kinds & {"bus", "truck"}
+
+
+def test_simulate_command_lists_and_checks_effects(tmp_path):
+    from typer.testing import CliRunner
+
+    from placecell.cli import app
+    from placecell.sim.simulate import read_marker
+
+    listed = CliRunner().invoke(app, ["simulate", "--list-effects"])
+    assert (
+        listed.exit_code == 0
+        and "Heisler" in listed.output
+        and "motion_distortion" in listed.output
+    )
+    bad = CliRunner().invoke(
+        app, ["simulate", "-p", "tiny", "-o", str(tmp_path / "w"), "--without", "rain"]
+    )
+    assert bad.exit_code != 0 and "unknown effect 'rain'" in bad.output
+    assert not (tmp_path / "w").exists()  # nothing written for a bad request
+    micro = [
+        "simulate",
+        "-p",
+        "tiny",
+        "-o",
+        str(tmp_path / "c"),
+        "--realism",
+        "clean",
+        "--with",
+        "traffic",
+    ]
+    assert CliRunner().invoke(app, micro).exit_code == 0
+    marker = read_marker(tmp_path / "c")
+    assert marker["effects"] == ["traffic"] and marker["realism"] == "clean-with-traffic"
+    again = CliRunner().invoke(app, ["simulate", "-p", "tiny", "-o", str(tmp_path / "c")])
+    assert again.exit_code != 0 and "clean-with-traffic" in str(again.exception)  # not ours

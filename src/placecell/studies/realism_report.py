@@ -60,10 +60,11 @@ def write_realism(result: dict[str, Any], out: Path) -> Path:
         "`no-X` is the street world without effect X. Models: the lite config, "
         f"`{' '.join(result.get('model_overrides', []))}`, scored on `last.pt`.",
         "",
-        markdown_table(columns, rows),
+        *markdown_table(columns, rows),
         "",
         f"Command: `{result.get('command', '')}`. Machine: {machine.get('cpu', '?')}, "
-        f"{machine.get('cpus', '?')} CPUs, placecell {result.get('placecell_version')}.",
+        f"{machine.get('cores', '?')} cores, placecell {result.get('placecell_version')}, "
+        f"commit {str(machine.get('git_commit'))[:10]}.",
         "",
     ]
     path = Path(out) / "realism.md"
