@@ -174,7 +174,7 @@ def test_test_logs_overlap_trainval_in_time(plans):
 
 def test_quaternions_exact_at_every_heading():
     """Headings around 180 degrees (w near 0) come out as exactly as any other."""
-    from placecell.sim.drives import matrix_to_quat
+    from placecell.sim.body import matrix_to_quat
     from placecell.sim.sensor import quat_to_matrix
 
     yaw = np.array([0.0, 1.0, np.pi - 1e-9, np.pi, -np.pi + 1e-7, -2.0])

@@ -23,10 +23,11 @@ from datetime import datetime, timedelta, timezone
 
 import numpy as np
 
+from placecell.sim.body import body_tilt, rotation
 from placecell.sim.layouts import DriveStyle
 from placecell.sim.roads import arclength, offset_line, point_at, tangents
 
-__all__ = ["ScenePlan", "LogPlan", "plan_drives", "matrix_to_quat", "SWEEP_HZ", "KEYFRAME_EVERY"]
+__all__ = ["ScenePlan", "LogPlan", "plan_drives", "SWEEP_HZ", "KEYFRAME_EVERY"]
 
 SWEEP_HZ = 20.0
 KEYFRAME_EVERY = 10  # 20 Hz sweeps, 2 Hz keyframes
@@ -34,9 +35,6 @@ PATH_STEP = 0.5
 ACCEL, DECEL, LAT_ACCEL = 1.2, 2.0, 1.8
 QUEUE_MEAN, QUEUE_SPACING = 1.5, 7.5  # cars queued ahead at a stop, metres per queued car
 MAJOR_BIAS = 6.0  # route weight of a major road: brings its share of driving to about 60 %
-ROLL_PER_G, PITCH_PER_G = np.deg2rad(5.0), np.deg2rad(2.0)  # body roll and pitch gradients
-CROSSFALL = 0.02  # the carriageway falls 2 % towards the kerb
-G = 9.81
 
 
 @dataclass
@@ -287,67 +285,6 @@ def _timing(path: _Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
-def _body_tilt(world, speed: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(T,3,3) body rotations in the ego frame: pitch from the longitudinal acceleration (nose
-    down when braking), roll from the lateral one (outwards in a curve) and from the crossfall
-    of the carriageway (down towards the kerb), smoothed over 0.25 s as a suspension would."""
-    dt = 1.0 / SWEEP_HZ
-    kernel = np.ones(5) / 5.0
-    a_long = np.convolve(np.gradient(speed, dt), kernel, mode="same")
-    a_lat = np.convolve(speed * np.gradient(np.unwrap(yaw), dt), kernel, mode="same")
-    pitch = -PITCH_PER_G * a_long / G
-    roll = ROLL_PER_G * a_lat / G + world.network.drive_side * np.arctan(CROSSFALL)
-    cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
-    ry = np.zeros((len(speed), 3, 3))
-    ry[:, 0, 0], ry[:, 0, 2], ry[:, 1, 1], ry[:, 2, 0], ry[:, 2, 2] = cp, sp, 1.0, -sp, cp
-    rx = np.zeros((len(speed), 3, 3))
-    rx[:, 0, 0], rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = 1.0, cr, -sr, sr, cr
-    return ry @ rx
-
-
-def _rotation(
-    world, xy: np.ndarray, forward: np.ndarray, tilt: np.ndarray | None = None
-) -> np.ndarray:
-    """(T,4) quaternions w, x, y, z: x along the heading, z along the terrain normal, then the
-    body ``tilt`` (T,3,3) in the ego frame if given."""
-    grad = world.terrain.gradient(xy)
-    up = np.column_stack([-grad, np.ones(len(xy))])
-    up /= np.linalg.norm(up, axis=1, keepdims=True)
-    f = np.column_stack([forward, np.einsum("ij,ij->i", grad, forward)])
-    f -= up * np.einsum("ij,ij->i", f, up)[:, None]
-    f /= np.linalg.norm(f, axis=1, keepdims=True)
-    left = np.cross(up, f)
-    frame = np.stack([f, left, up], axis=2)
-    return matrix_to_quat(frame if tilt is None else frame @ tilt)
-
-
-def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """(T,3,3) proper rotations to (T,4) quaternions w, x, y, z with w >= 0.
-
-    Shepperd's method: each row is computed from the largest of 4w², 4x², 4y², 4z², so a
-    heading of 180° (w near 0) is as exact as any other.
-    """
-    m = np.asarray(m, dtype=np.float64).reshape(-1, 3, 3)
-    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
-    cand = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], 1)
-    k = np.argmax(cand, axis=1)
-    r = np.sqrt(cand[np.arange(len(m)), k]) / 2  # the largest component, >= 1/2
-    wx, wy, wz = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
-    xy, xz, yz = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
-    f = 4 * r
-    rows = np.stack(
-        [
-            np.stack([r, wx / f, wy / f, wz / f], 1),
-            np.stack([wx / f, r, xy / f, xz / f], 1),
-            np.stack([wy / f, xy / f, r, yz / f], 1),
-            np.stack([wz / f, xz / f, yz / f, r], 1),
-        ]
-    )
-    q = rows[k, np.arange(len(m))]
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
 def _describe(speed: np.ndarray, yaw: np.ndarray, slope: np.ndarray) -> str:
     """A nuScenes-style scene description from what the ego did (waits, turns, hills)."""
     words = []
@@ -406,13 +343,13 @@ def _scene(
     key = np.arange(n) % KEYFRAME_EVERY == 0
     speed = np.interp(t, t_knots, v_knots)
     slope = np.einsum("ij,ij->i", world.terrain.gradient(xy), fwd)
-    tilt = _body_tilt(world, speed, yaw) if world.realism.pitch_roll else None
+    tilt = body_tilt(world, speed, yaw, SWEEP_HZ) if world.realism.pitch_roll else None
     return ScenePlan(
         index,
         t_us,
         key,
         xyz,
-        _rotation(world, xy, fwd, tilt),
+        rotation(world, xy, fwd, tilt),
         yaw,
         speed,
         _describe(speed, yaw, slope),

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from placecell.sim.drives import LogPlan, matrix_to_quat
+from placecell.sim.body import matrix_to_quat
+from placecell.sim.drives import LogPlan
 from placecell.sim.sensor import LIDAR_TOP_ROTATION, LIDAR_TOP_TRANSLATION, yaw_to_quat
 
 __all__ = [
