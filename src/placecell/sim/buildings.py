@@ -265,6 +265,7 @@ STYLES: dict[str, Callable[[np.random.Generator, float], Design]] = {
 }
 VARIANTS_PER_STYLE = 2
 ALIASED_VARIANTS, ALIASED_REPEAT = 1, 0.95
+ALIASED_STREETS, ALIASED_FRONTAGES = 0.5, 3  # share of street sides that copy a standard frontage
 
 
 @dataclass
@@ -338,6 +339,7 @@ class Buildings:
         net = w.network
         for ri, road in enumerate(net.roads):
             for side in (1.0, -1.0):  # left / right of the u->v direction
+                look = self._frontage_rng(rng)  # the street's look: fill, designs, setbacks
                 line = road.line if side > 0 else road.line[::-1]
                 cum = arclength(line)
                 tang = tangents(line)
@@ -345,8 +347,8 @@ class Buildings:
                 s = float(net.radius[road.u if side > 0 else road.v]) + 2.0
                 end = cum[-1] - float(net.radius[road.v if side > 0 else road.u]) - 2.0
                 while s < end:
-                    if rng.random() > lay.frontage_fill:
-                        s += float(rng.uniform(10.0, 25.0))
+                    if look.random() > lay.frontage_fill:
+                        s += float(look.uniform(10.0, 25.0))
                         continue
                     probe = np.minimum(s + np.array([1.0, 4.0]), cum[-1])
                     t = tang[np.minimum(np.searchsorted(cum, probe), len(cum) - 1)]
@@ -357,14 +359,14 @@ class Buildings:
                         s += 4.0
                         continue
                     for _ in range(3):  # a deep design may not fit the block: try others
-                        k = self._pick(rng)
+                        k = self._pick(look)
                         d = self.designs[k]
                         mid = s + d.width / 2
                         t = tang[min(np.searchsorted(cum, mid), len(cum) - 1)]
                         yaw = float(np.arctan2(t[1], t[0]))
                         normal = np.array([-t[1], t[0]])
                         origin = point_at(line, np.array([mid]), cum)[0] + normal * (
-                            front + rng.uniform(*lay.setback)
+                            front + look.uniform(*lay.setback)
                         )
                         ok, cells = self._footprint_free(d, origin, yaw)
                         if ok and mid + d.width / 2 <= end:
@@ -377,7 +379,15 @@ class Buildings:
                     self.placed.append(
                         PlacedBuilding(k, np.array([*origin, ground]), yaw, *self._lifetime(rng))
                     )
-                    s += d.width + float(rng.uniform(0.0, 6.0))
+                    s += d.width + float(look.uniform(0.0, 6.0))
+
+    def _frontage_rng(self, rng: np.random.Generator) -> np.random.Generator:
+        """The stream that decides a street side's look. With aliasing, a share of the street
+        sides copy one of a few standard frontages (the same gaps, designs and setbacks in the
+        same order: a row of identical slab blocks or warehouses); otherwise ``rng`` itself."""
+        if not self.world.realism.aliasing or rng.random() >= ALIASED_STREETS:
+            return rng
+        return self.world.rng("frontage", int(rng.integers(ALIASED_FRONTAGES)))
 
     def _occupy(self, xy: np.ndarray) -> None:
         ij = np.floor(xy[:, ::-1]).astype(np.int64)

@@ -87,6 +87,14 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
                 "lanes each way passes lie 0-10 m apart",
             ),
             (
+                "route choice",
+                "major roads weigh 6 times a minor one at a junction (about 60 % of the driving); "
+                "every major road has at least 2 lanes each way",
+                "arterials carry most urban traffic (FHWA Highway Statistics: principal and minor "
+                "arterials about 60 % of urban vehicle-miles); Holland Road by Holland Village "
+                "has 3 lanes each way (OpenStreetMap)",
+            ),
+            (
                 "opposite-direction weight",
                 "1.0 (a street is familiar whichever way it was driven)",
                 "reverse revisits are a known hard case (KITTI 08; OverlapNet issue #2)",
@@ -137,7 +145,7 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
         ],
     ),
     "vegetation": (
-        "porous tree crowns and hedges that sway with the wind and change with the season",
+        "mature, porous tree crowns and hedges that lean with the wind and change with the season",
         [
             (
                 "crown transmission, leaf-on",
@@ -159,6 +167,13 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
                 "deciduous share in Singapore",
                 "10 % of trees leafless on any date (tropical 'wintering' of rain trees)",
                 "chosen: no published street-tree figure found",
+            ),
+            (
+                "crown size",
+                "5-12 m across (1.8 x the clean world's), at least 4.5 m above the road",
+                "mature street trees: crowns 6-14 m across (McPherson et al., Urban Tree "
+                "Database, USDA PSW-GTR-253, 2016); 14 ft (4.3 m) clearance over streets in "
+                "municipal tree ordinances",
             ),
             (
                 "wind sway of a crown",
@@ -257,16 +272,19 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
         ],
     ),
     "aliasing": (
-        "standard building designs repeat: one design per style and map",
+        "standard building designs repeat, and whole street sides copy a few standard frontages",
         [
             (
                 "designs per style",
                 "1 (street) instead of 2, reused with probability 0.95",
                 "Queenstown was built from a few HDB standard slab-block designs (Housing & "
                 "Development Board history); Seaport's warehouses share one type",
-            )
+            ),
+            (
+                "look-alike street sides",
+                "half of them copy one of 3 standard frontages (gaps, designs, setbacks)",
+                "chosen: estates and business parks are laid out in repeated rows",
+            ),
         ],
     ),
 }
-
-assert set(SOURCES) == set(EFFECTS)

@@ -46,6 +46,7 @@ __all__ = ["Street", "KERB"]
 KERB = 0.15  # sidewalk height above the road (m)
 MARK_LIFT = 0.01  # paint sits this far above the asphalt
 PARK_REACH = 45.0  # park trees grow at most this far from a road (m)
+CLEARANCE = 4.5  # crowns of mature street trees are pruned this high over the road (m)
 
 
 def _ribbon(left: np.ndarray, right: np.ndarray, zl: np.ndarray, zr: np.ndarray, mat: int) -> Mesh:
@@ -329,23 +330,31 @@ class Street:
         }
 
     def trees_mesh(
-        self, frac: float, crowns: np.ndarray | None = None, sway: np.ndarray | None = None
+        self,
+        frac: float,
+        crowns: np.ndarray | None = None,
+        sway: np.ndarray | None = None,
+        mature: float = 1.0,
     ) -> Mesh:
         """Trunks and crowns with the crown radius grown to ``frac`` of the date span;
-        ``crowns`` (n,) gives each crown a material (porous foliage), ``sway`` (n,2) moves it."""
+        ``crowns`` (n,) gives each crown a material (porous foliage), ``sway`` (n,2) moves it,
+        ``mature`` scales the crowns, with the trunk raised so that they clear the road."""
         t = self.trees
         if not len(t["xy"]):
             return Mesh.empty()
-        r = t["crown"] * (1.0 + t["growth"] * frac)
+        r = t["crown"] * (1.0 + t["growth"] * frac) * mature
         rz = r * t["aspect"]
+        trunk_h = t["trunk_h"]
+        if mature != 1.0:
+            trunk_h = np.maximum(trunk_h, CLEARANCE + 0.2 * rz)
         base = np.column_stack([t["xy"], t["z"]])
         trunks = instances(
             TRUNK,
             base,
             t["yaw"],
-            np.column_stack([t["trunk_r"], t["trunk_r"], t["trunk_h"] + 0.5 * rz]),
+            np.column_stack([t["trunk_r"], t["trunk_r"], trunk_h + 0.5 * rz]),
         )
-        centre = base + np.column_stack([np.zeros((len(r), 2)), t["trunk_h"] + 0.8 * rz])
+        centre = base + np.column_stack([np.zeros((len(r), 2)), trunk_h + 0.8 * rz])
         if sway is not None:
             centre[:, :2] += sway
         leaves = instances(CROWN, centre, t["yaw"], np.column_stack([r, r, rz]), crowns)

@@ -7,7 +7,8 @@ Boston's street trees are deciduous: leaves come out in mid May and fall from Oc
 Forest phenology). Singapore's are evergreen, but some shed their leaves for a few weeks at a
 time, so a tenth are bare on any date. The crown transmission is then rounded to one of the
 porous foliage materials (:data:`placecell.sim.meshes.LEAVES`); the sensor lets each ray through
-one crown surface with the square root of it (a ray crosses two surfaces).
+one crown surface with the square root of it (a ray crosses two surfaces). Street trees are
+mature: crowns 5-12 m across on trunks that clear the road by 4.5 m.
 
 >>> leaf_share("boston-seaport", __import__("datetime").date(2018, 7, 1))
 1.0
@@ -21,13 +22,21 @@ import numpy as np
 
 from placecell.sim.meshes import LEAVES
 
-__all__ = ["leaf_share", "crown_materials", "crown_sway", "TRANSMISSION_ON", "TRANSMISSION_OFF"]
+__all__ = [
+    "leaf_share",
+    "crown_materials",
+    "crown_sway",
+    "TRANSMISSION_ON",
+    "TRANSMISSION_OFF",
+    "MATURE_CROWNS",
+]
 
 TRANSMISSION_ON = (0.10, 0.30)  # crown transmissivity in leaf
 TRANSMISSION_OFF = (0.45, 0.80)  # ... and leafless
 GREEN_UP_DOY, LEAF_FALL_DOY = 135.0, 285.0  # Boston: mid May, mid October
 TROPICAL_BARE = 0.10  # share of Singapore's trees without leaves on a date
 SWAY = (0.05, 0.4)  # metres the crowns lean in the wind on a date
+MATURE_CROWNS = 1.8  # crowns 5-12 m across instead of 3-7 m: mature street trees
 
 
 def leaf_share(location: str, day: date) -> float:

@@ -17,6 +17,7 @@ True
 from __future__ import annotations
 
 import zlib
+from dataclasses import replace
 from datetime import date, timedelta
 from functools import cached_property
 
@@ -33,7 +34,7 @@ from placecell.sim.realism import Realism
 from placecell.sim.roads import RoadNetwork, grid_network, resample
 from placecell.sim.street import Street
 from placecell.sim.terrain import Terrain
-from placecell.sim.vegetation import crown_materials, crown_sway
+from placecell.sim.vegetation import MATURE_CROWNS, crown_materials, crown_sway
 from placecell.sim.works import Works
 
 __all__ = ["World", "rng_for"]
@@ -61,6 +62,8 @@ class World:
         self.profile = profile
         self.seed = int(seed)
         self.realism = Realism() if realism is None else realism
+        if self.realism.revisits and self.layout.major_lanes < 2:  # arterials have 2+ lanes
+            self.layout = replace(self.layout, major_lanes=2)
         self.extent = tuple(float(v) for v in profile.extent)
         self.network: RoadNetwork = grid_network(self.layout, self.extent, self.rng("network"))
         lay = self.layout
@@ -221,7 +224,7 @@ class World:
             self.rng("bare", date_index),
         )
         sway = crown_sway(n, self.street.trees["crown"], self.rng("sway", date_index))
-        return self.street.trees_mesh(frac, crowns, sway)
+        return self.street.trees_mesh(frac, crowns, sway, MATURE_CROWNS)
 
     def _changing(self, date_index: int) -> tuple[list[Mesh], list[AgentBox]]:
         """What changes from date to date: parked cars, works and furniture (and their boxes)."""
