@@ -61,7 +61,7 @@ def test_revisits_use_arterials_and_their_outer_lanes():
         w = World(BOS, small, 0, realism)
         d = _lane_offsets(w)
         shares.append(float(np.mean(d > w.network.lane_width)))  # keyframes in an outer lane
-    assert shares[0] < 0.05 and shares[1] > 0.1, shares
+    assert shares[0] < 0.02 and shares[1] > 0.05, shares
 
 
 def _roll_pitch(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -35,6 +35,10 @@ PATH_STEP = 0.5
 ACCEL, DECEL, LAT_ACCEL = 1.2, 2.0, 1.8
 QUEUE_MEAN, QUEUE_SPACING = 1.5, 7.5  # cars queued ahead at a stop, metres per queued car
 MAJOR_BIAS = 6.0  # route weight of a major road: brings its share of driving to about 60 %
+# With revisits: 40 % of passes pick a lane afresh, and the other direction of a familiar street
+# counts half. Set so that the paper protocol's Table 1 keeps about a third of the validation
+# queries unmatched, as the paper reports for nuScenes.
+REVISIT_SAME_LANE, REVISIT_REVERSE = 0.6, 0.5
 
 
 @dataclass
@@ -140,11 +144,11 @@ def _choose_next(
 
 
 def _style(world) -> DriveStyle:
-    """The map's driving style; with the ``revisits`` effect a later pass takes any lane and a
-    street counts as familiar whichever way it was driven."""
+    """The map's driving style; with the ``revisits`` effect a later pass often takes another
+    lane, and a street driven one way draws the car back the other way too."""
     style = world.layout.drive
     if world.realism.revisits:
-        return replace(style, same_lane=0.0, reverse=1.0)
+        return replace(style, same_lane=REVISIT_SAME_LANE, reverse=REVISIT_REVERSE)
     return style
 
 

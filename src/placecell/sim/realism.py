@@ -78,13 +78,15 @@ EFFECTS: tuple[str, ...] = tuple(Realism.model_fields)
 # effect -> (what it changes, [(parameter, value, source)])
 SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
     "revisits": (
-        "later passes take any lane of either direction, and stop in queues behind other cars",
+        "drives favour the arterials; later passes take other lanes and the other direction, and "
+        "stop in queues behind other cars",
         [
             (
                 "lane on a revisit",
-                "uniform over the lanes of the direction (no lane memory)",
-                "lane widths 3.0-3.6 m on urban arterials (AASHTO Green Book, 2018); with two "
-                "lanes each way passes lie 0-10 m apart",
+                "the lane used most before with probability 0.6, else any lane",
+                "lane widths 3.0-3.6 m on urban arterials (AASHTO Green Book, 2018): with two "
+                "lanes each way passes lie 0-10 m apart. The share is set so that the paper's "
+                "Table 1 keeps about a third of validation queries unmatched, as on nuScenes",
             ),
             (
                 "route choice",
@@ -96,8 +98,9 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
             ),
             (
                 "opposite-direction weight",
-                "1.0 (a street is familiar whichever way it was driven)",
-                "reverse revisits are a known hard case (KITTI 08; OverlapNet issue #2)",
+                "0.5 (clean: 0.03-0.08)",
+                "reverse revisits are a known hard case (KITTI 08; OverlapNet issue #2); the "
+                "weight is held by the same Table 1 calibration",
             ),
             (
                 "queue before a stop line",
