@@ -90,6 +90,22 @@ def _world_stats(root: Path) -> dict[str, Any]:
     }
 
 
+def _table1(root: Path) -> dict[str, Any]:
+    """The paper protocol's Table 1 ratios of a written world: the share of validation queries
+    without a training scan in their cell, and classes per training scan (about 1/3 and 1/2 on
+    nuScenes, the paper's Table 1)."""
+    split = make_split(open_dataset(root).records, "paper")
+    val = sum(len(split.queries(m, "val", None)) for m in split.maps)
+    kept = sum(len(split.queries(m, "val", True)) for m in split.maps)
+    train = len(split.train_records())
+    return {
+        "val_queries": val,
+        "val_matched": kept,
+        "val_unmatched_share": round(1 - kept / max(val, 1), 3),
+        "classes_per_scan": round(split.classes.num_classes / max(train, 1), 3),
+    }
+
+
 def _models(
     root: Path, folder: Path, overrides: Sequence[str], query_set: str
 ) -> dict[str, dict[str, dict[str, float | None]]]:
@@ -153,6 +169,8 @@ def run_realism(
             row["cpus"] = os.cpu_count()
             for protocol in PROTOCOLS:
                 _scan_context(root, protocol, out / name / f"scan-context-{protocol}")
+        if "table1" not in row and root.is_dir():
+            row["table1"] = _table1(root)
         row["effects_off"] = [e for e in EFFECTS if not getattr(realism, e)]
         row["scan_context"] = {
             p: _recalls(out / name / f"scan-context-{p}", query_set) for p in PROTOCOLS

@@ -27,7 +27,7 @@ __all__ = ["realism_table", "write_realism", "place_pictures"]
 
 def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """One row per variant and method: Recall@1 at 2, 9 and 18 m under each protocol."""
-    columns = ["world", "method", "points / sweep", "boxes / keyframe"]
+    columns = ["world", "method", "points / sweep", "boxes / keyframe", "paper: unmatched val"]
     columns += [f"{p} R@1 {r:g} m" for p in PROTOCOLS for r in RADII]
     rows = []
     for name, row in result.get("variants", {}).items():
@@ -38,13 +38,15 @@ def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                 methods[f"lite, {objective}"] = row["models"][objective]
         for k, (method, scores) in enumerate(methods.items()):
             cells = [fmt(scores.get(p, {}).get(f"{r:g}")) for p in PROTOCOLS for r in RADII]
+            t1 = row.get("table1", {})
             first = [
                 name,
                 method,
                 str(world.get("points_per_sweep", "–")),
                 str(world.get("boxes_per_keyframe", "–")),
+                f"{t1['val_unmatched_share']:.2f} of {t1['val_queries']}" if t1 else "–",
             ]
-            rows.append((first if k == 0 else ["", method, "", ""]) + cells)
+            rows.append((first if k == 0 else ["", method, "", "", ""]) + cells)
     return columns, rows
 
 
