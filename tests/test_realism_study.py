@@ -39,8 +39,11 @@ def test_realism_study_on_the_tiny_world(tmp_path):
     # resuming reads the evaluations back instead of simulating again
     again = run_realism(out, profile="tiny", variants=["street", "clean"], command="test")
     assert again["variants"]["street"]["scan_context"] == rows["street"]["scan_context"]
+    shares = [r["share"] for r in rows["street"]["revisits"]]
+    assert sum(shares) == pytest.approx(1.0, abs=0.01)
     columns, table = realism_table(result)
     assert "autoplace R@1 9 m" in columns and len(table) == 2
-    assert "| street |" in write_realism(result, out).read_text()
+    text = write_realism(result, out).read_text()
+    assert "| street |" in text and "| 0-1 m | same |" in text
     pictures = place_pictures(out, profile="tiny", location="boston-seaport")
     assert all(p.stat().st_size > 10_000 for p in pictures)

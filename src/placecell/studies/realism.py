@@ -35,6 +35,7 @@ from placecell.places.protocols import make_split
 from placecell.sim.realism import EFFECTS, Realism
 from placecell.sim.simulate import read_marker, simulate
 from placecell.studies import provenance
+from placecell.studies.realism_revisits import revisit_breakdown
 from placecell.studies.runner import ensure_run
 
 __all__ = ["run_realism", "variant", "VARIANTS", "RADII", "OBJECTIVES"]
@@ -169,8 +170,12 @@ def run_realism(
             row["cpus"] = os.cpu_count()
             for protocol in PROTOCOLS:
                 _scan_context(root, protocol, out / name / f"scan-context-{protocol}")
-        if "table1" not in row and root.is_dir():
-            row["table1"] = _table1(root)
+        if root.is_dir():  # what the world's files say (skipped once the world is deleted)
+            row.setdefault("table1", _table1(root))
+            if "revisits" not in row:
+                row["revisits"] = revisit_breakdown(
+                    root, out / name / "scan-context-autoplace", query_set
+                )
         row["effects_off"] = [e for e in EFFECTS if not getattr(realism, e)]
         row["scan_context"] = {
             p: _recalls(out / name / f"scan-context-{p}", query_set) for p in PROTOCOLS

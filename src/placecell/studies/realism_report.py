@@ -22,7 +22,7 @@ from placecell.sim.world import World
 from placecell.studies.realism import OBJECTIVES, PROTOCOLS, RADII
 from placecell.tables import fmt, markdown_table
 
-__all__ = ["realism_table", "write_realism", "place_pictures"]
+__all__ = ["realism_table", "revisits_table", "write_realism", "place_pictures"]
 
 
 def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
@@ -50,6 +50,23 @@ def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     return columns, rows
 
 
+def revisits_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Scan Context's Recall@1 at 9 m under autoplace, by revisit kind, per variant."""
+    names = [n for n, row in result.get("variants", {}).items() if row.get("revisits")]
+    columns = ["nearest database frame", "direction"]
+    columns += [f"{n}: queries (share)" for n in names] + [f"{n}: R@1 9 m" for n in names]
+    base = result["variants"][names[0]]["revisits"] if names else []
+    rows = []
+    for k, cell in enumerate(base):
+        per = [result["variants"][n]["revisits"][k] for n in names]
+        rows.append(
+            [f"{cell['offset_m']} m", cell["direction"]]
+            + [f"{p['queries']} ({p['share']:.2f})" for p in per]
+            + [fmt(p["recall_9m"]) for p in per]
+        )
+    return columns, rows
+
+
 def write_realism(result: dict[str, Any], out: Path) -> Path:
     """``realism.md``: the table, the command, the machine and what each variant is."""
     columns, rows = realism_table(result)
@@ -63,6 +80,11 @@ def write_realism(result: dict[str, Any], out: Path) -> Path:
         f"`{' '.join(result.get('model_overrides', []))}`, scored on `last.pt`.",
         "",
         *markdown_table(columns, rows),
+        "",
+        "Scan Context under autoplace by the kind of revisit: the distance from each validation "
+        "query to its nearest database frame, and whether that frame faced the same way.",
+        "",
+        *markdown_table(*revisits_table(result)),
         "",
         f"Command: `{result.get('command', '')}`. Machine: {machine.get('cpu', '?')}, "
         f"{machine.get('cores', '?')} cores, placecell {result.get('placecell_version')}, "
