@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from helpers import tiny_overrides
 from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.studies.realism import PROTOCOLS, run_realism, variant
 from placecell.studies.realism_report import place_pictures, realism_table, write_realism
@@ -47,3 +48,20 @@ def test_realism_study_on_the_tiny_world(tmp_path):
     assert "| street |" in text and "| 0-1 m | same |" in text
     pictures = place_pictures(out, profile="tiny", location="boston-seaport")
     assert all(p.stat().st_size > 10_000 for p in pictures)
+    # the lite models, both objectives, both protocols, on one variant (tiny settings)
+    with_models = run_realism(
+        out,
+        profile="tiny",
+        variants=["street"],
+        models=["street"],
+        model_overrides=tiny_overrides("train.epochs=1"),
+        command="test",
+    )
+    models = with_models["variants"]["street"]["models"]
+    assert set(models) == {"classification", "contrastive"}
+    for objective in models.values():
+        assert set(objective) == set(PROTOCOLS)
+        assert all(len(p["loss_by_epoch"]) == 1 for p in objective.values())
+        # (the tiny world's paper split keeps no validation query: its recall is None)
+        assert objective["autoplace"]["9"] is not None, objective
+    assert len(realism_table(with_models)[1]) == 4  # Scan Context + 2 models, clean

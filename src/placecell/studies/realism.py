@@ -32,11 +32,13 @@ from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.evaluation.scan_context import evaluate_scan_context
 from placecell.evaluation.schema import MEAN, RECALL_1, value
 from placecell.places.protocols import make_split
+from placecell.runs import RunDir
 from placecell.sim.realism import EFFECTS, Realism
 from placecell.sim.simulate import read_marker, simulate
 from placecell.studies import provenance
 from placecell.studies.realism_revisits import revisit_breakdown
-from placecell.studies.runner import ensure_run
+from placecell.studies.runner import REDO_HINT, ensure_run
+from placecell.training.logbook import read_training_metrics
 
 __all__ = ["run_realism", "variant", "VARIANTS", "RADII", "OBJECTIVES"]
 
@@ -109,16 +111,21 @@ def _table1(root: Path) -> dict[str, Any]:
 
 def _models(
     root: Path, folder: Path, overrides: Sequence[str], query_set: str
-) -> dict[str, dict[str, dict[str, float | None]]]:
-    """Both objectives under both protocols, each a fixed-budget run in ``folder``."""
-    out: dict[str, dict[str, dict[str, float | None]]] = {}
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Both objectives under both protocols, each a fixed-budget run in ``folder``, with the
+    mean training loss of every epoch."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
     for objective, preset in OBJECTIVES.items():
         for protocol in PROTOCOLS:
             cfg = load_config(
                 preset, [f"data.dataroot={root.resolve()}", f"data.protocol={protocol}", *overrides]
             )
             done = ensure_run(cfg, folder, f"{objective}-{protocol}")
-            out.setdefault(objective, {})[protocol] = _recalls(done.eval_json.parent, query_set)
+            scores: dict[str, Any] = dict(_recalls(done.eval_json.parent, query_set))
+            history = read_training_metrics(RunDir(done.run_dir).metrics_json, REDO_HINT)
+            losses = [float(h["loss"]) for h in history.get("history", [])]
+            scores["loss_by_epoch"] = losses  # a fixed budget: say how far training went
+            out.setdefault(objective, {})[protocol] = scores
     return out
 
 
