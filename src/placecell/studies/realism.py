@@ -178,7 +178,8 @@ def run_realism(
             for protocol in PROTOCOLS:
                 _scan_context(root, protocol, out / name / f"scan-context-{protocol}")
         if root.is_dir():  # what the world's files say (skipped once the world is deleted)
-            row.setdefault("table1", _table1(root))
+            if "table1" not in row:
+                row["table1"] = _table1(root)
             if "revisits" not in row:
                 row["revisits"] = revisit_breakdown(
                     root, out / name / "scan-context-autoplace", query_set

@@ -51,8 +51,12 @@ def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
 
 
 def revisits_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """Scan Context's Recall@1 at 9 m under autoplace, by revisit kind, per variant."""
-    names = [n for n, row in result.get("variants", {}).items() if row.get("revisits")]
+    """Scan Context's Recall@1 at 9 m under autoplace, by revisit kind: street against clean
+    (every variant's breakdown is in ``realism.json``)."""
+    shown = [n for n in ("street", "clean") if n in result.get("variants", {})]
+    names = [
+        n for n in shown or result.get("variants", {}) if result["variants"][n].get("revisits")
+    ]
     columns = ["nearest database frame", "direction"]
     columns += [f"{n}: queries (share)" for n in names] + [f"{n}: R@1 9 m" for n in names]
     base = result["variants"][names[0]]["revisits"] if names else []
@@ -76,8 +80,8 @@ def write_realism(result: dict[str, Any], out: Path) -> Path:
         "",
         f"World profile `{result.get('profile')}`, seed {result.get('seed')}; "
         f"{result.get('query_set')} queries, mean over maps, Recall@1 by exact pose. "
-        "`no-X` is the street world without effect X. Models: the lite config, "
-        f"`{' '.join(result.get('model_overrides', []))}`, scored on `last.pt`.",
+        "`no-X` is the street world without effect X. Models (where a row has them): the lite "
+        f"config, `{' '.join(result.get('model_overrides', []))}`, scored on `last.pt`.",
         "",
         *markdown_table(columns, rows),
         "",
