@@ -12,13 +12,26 @@ os.environ.setdefault("PLACECELL_QUIET", "1")
 
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A nuScenes-format dataroot written by the simulator's
-    ``tiny`` profile (seed 0), shared by the session.
+    """A nuScenes-format dataroot written by the simulator's ``tiny`` profile (seed 0) without
+    the street effects, shared by the session: the training and evaluation tests need its paper
+    split's matched validation queries, which the street tiny world (two short scenes a map,
+    revisits in other lanes) does not keep.
 
     Tests must not modify it; copy it first
     (``shutil.copytree``) when a test needs to corrupt files.
     """
+    from placecell.sim.realism import Realism
     from placecell.sim.simulate import simulate
 
     out = tmp_path_factory.mktemp("tiny_world")
+    return simulate("tiny", seed=0, out=out / "nuscenes", realism=Realism.preset("clean"))
+
+
+@pytest.fixture(scope="session")
+def street_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ``tiny`` world as ``placecell simulate`` writes it by default: every street effect
+    on. The simulator's own tests (tables, bytes, the devkit) run on it."""
+    from placecell.sim.simulate import simulate
+
+    out = tmp_path_factory.mktemp("street_world")
     return simulate("tiny", seed=0, out=out / "nuscenes")

@@ -83,5 +83,5 @@ def test_devkit_agrees_on_fixture_with_real_data_quirks(tmp_path: Path) -> None:
     )  # the reader had to pick 20 keyframes out of every sensor and sweep
 
 
-def test_devkit_agrees_on_simulated_tiny_world(tiny_world: Path, tmp_path: Path) -> None:
-    assert assert_same(tiny_world, tmp_path) > 0
+def test_devkit_agrees_on_simulated_street_world(street_world: Path, tmp_path: Path) -> None:
+    assert assert_same(street_world, tmp_path) > 0

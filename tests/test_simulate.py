@@ -106,9 +106,9 @@ def micro(monkeypatch) -> str:
     return "micro"
 
 
-def test_all_tables_in_both_versions(tiny_world):
+def test_all_tables_in_both_versions(street_world):
     for version in VERSIONS:
-        tables = _load(tiny_world, version)
+        tables = _load(street_world, version)
         for name, rows in tables.items():
             for row in rows:
                 assert FIELDS[name] <= set(row), (version, name, FIELDS[name] - set(row))
@@ -125,15 +125,15 @@ def test_all_tables_in_both_versions(tiny_world):
         assert sum(m == "camera" for m in sensors.values()) == 6
         assert sum(m == "radar" for m in sensors.values()) == 5
         for m in tables["map"]:
-            assert (tiny_world / m["filename"]).is_file()
+            assert (street_world / m["filename"]).is_file()
         assert all("simulated" in log["vehicle"] for log in tables["log"])
-    test_locations = {log["location"] for log in _load(tiny_world, "v1.0-test")["log"]}
+    test_locations = {log["location"] for log in _load(street_world, "v1.0-test")["log"]}
     assert "singapore-hollandvillage" not in test_locations and len(test_locations) == 3
 
 
-def test_links_and_files(tiny_world):
+def test_links_and_files(street_world):
     for version in VERSIONS:
-        t = _load(tiny_world, version)
+        t = _load(street_world, version)
         samples = {s["token"]: s for s in t["sample"]}
         for scene in t["scene"]:
             assert scene["name"].startswith("scene-") and len(scene["name"]) == 10
@@ -157,7 +157,7 @@ def test_links_and_files(tiny_world):
             )
             assert samples[sd["sample_token"]]["timestamp"] == sd["timestamp"]
         sd = t["sample_data"][0]
-        pts = np.fromfile(tiny_world / sd["filename"], dtype=np.float32)
+        pts = np.fromfile(street_world / sd["filename"], dtype=np.float32)
         assert pts.size % 5 == 0
         pts = pts.reshape(-1, 5)
         assert len(pts) > 2000 and pts[:, 3].min() >= 0 and pts[:, 3].max() <= 255
@@ -165,8 +165,8 @@ def test_links_and_files(tiny_world):
         assert np.percentile(np.linalg.norm(pts[:, :3], axis=1), 99) <= 70.5
 
 
-def test_scenes_not_in_time_order_and_annotations(tiny_world):
-    t = _load(tiny_world, "v1.0-trainval")
+def test_scenes_not_in_time_order_and_annotations(street_world):
+    t = _load(street_world, "v1.0-trainval")
     samples = {s["token"]: s for s in t["sample"]}
     first = [samples[s["first_sample_token"]]["timestamp"] for s in t["scene"]]
     assert first != sorted(first)
@@ -178,30 +178,30 @@ def test_scenes_not_in_time_order_and_annotations(tiny_world):
     assert sum(a["num_lidar_pts"] > 0 for a in anns) > len(anns) / 3
 
 
-def test_marker_and_readme(tiny_world):
-    marker = read_marker(tiny_world)
+def test_marker_and_readme(street_world):
+    marker = read_marker(street_world)
     assert marker["status"] == "complete" and marker["profile"] == "tiny" and marker["seed"] == 0
     assert marker["sparse_sweeps"] == []
-    sizes = [p.stat().st_size for p in (tiny_world / "samples" / "LIDAR_TOP").iterdir()]
+    sizes = [p.stat().st_size for p in (street_world / "samples" / "LIDAR_TOP").iterdir()]
     assert len(sizes) == marker["sweeps_written"] and min(sizes) >= 2000 * 20  # never boxed in
-    assert "SIMULATED" in (tiny_world / "README.md").read_text()
+    assert "SIMULATED" in (street_world / "README.md").read_text()
     kf = marker["keyframes"]
     assert sum(c["trainval"] + c["test"] for c in kf.values()) == sum(
-        len(_load(tiny_world, v)["sample"]) for v in VERSIONS
+        len(_load(street_world, v)["sample"]) for v in VERSIONS
     )
 
 
-def test_same_seed_same_bytes(tiny_world, tmp_path):
+def test_same_seed_same_bytes(street_world, tmp_path):
     again = simulate("tiny", seed=0, out=tmp_path / "again")
-    assert _hashes(again) == _hashes(tiny_world)
+    assert _hashes(again) == _hashes(street_world)
 
 
-def test_existing_folders(tiny_world, tmp_path):
-    stamp = (tiny_world / MARKER).stat().st_mtime_ns
-    assert simulate("tiny", seed=0, out=tiny_world) == tiny_world  # already there: untouched
-    assert (tiny_world / MARKER).stat().st_mtime_ns == stamp
+def test_existing_folders(street_world, tmp_path):
+    stamp = (street_world / MARKER).stat().st_mtime_ns
+    assert simulate("tiny", seed=0, out=street_world) == street_world  # already there: untouched
+    assert (street_world / MARKER).stat().st_mtime_ns == stamp
     with pytest.raises(DataError, match="seed 0"):
-        simulate("tiny", seed=1, out=tiny_world)
+        simulate("tiny", seed=1, out=street_world)
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
@@ -249,7 +249,7 @@ def _devkit_python() -> str | None:
 
 
 @pytest.mark.devkit
-def test_official_devkit_loads_it(tiny_world):
+def test_official_devkit_loads_it(street_world):
     python = _devkit_python()
     if python is None:
         pytest.skip("nuscenes-devkit venv not found (make devkit, or set PLACECELL_DEVKIT_PYTHON)")
@@ -263,16 +263,16 @@ def test_official_devkit_loads_it(tiny_world):
         "    print(v, len(n.sample), *pc.points.shape)\n"
     )
     out = subprocess.run(
-        [python, "-c", code, str(tiny_world)], capture_output=True, text=True, timeout=120
+        [python, "-c", code, str(street_world)], capture_output=True, text=True, timeout=120
     )
     assert out.returncode == 0, out.stderr
     for line in out.stdout.strip().splitlines():
         version, n_samples, rows, n_points = line.split()
-        assert int(n_samples) == len(_load(tiny_world, version)["sample"])
+        assert int(n_samples) == len(_load(street_world, version)["sample"])
         assert int(rows) == 4 and int(n_points) > 2000  # devkit keeps x, y, z, intensity
 
 
 @pytest.mark.slow
-def test_workers_give_the_same_bytes(tiny_world, tmp_path):
+def test_workers_give_the_same_bytes(street_world, tmp_path):
     parallel = simulate("tiny", seed=0, out=tmp_path / "par", workers=2)
-    assert _hashes(parallel) == _hashes(tiny_world)
+    assert _hashes(parallel) == _hashes(street_world)
