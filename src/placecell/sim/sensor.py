@@ -1,14 +1,16 @@
 """A Velodyne HDL-32E on the roof of a nuScenes car: beam pattern, noise, dropouts, intensity.
 
 One sweep is one Embree call (and one more, on the rays that can reach it, for the dynamic mesh):
-all 32 x ``n_azimuth`` rays leave the sensor origin at once (no motion skew within a sweep).
+all 32 x ``n_azimuth`` rays leave the sensor origin at once, or, given the pose one period
+earlier, each firing from its own pose (motion skew, not de-skewed); porous foliage sends the
+rays that pass through it on in a few more calls.
 The physics is deliberately simple but has the effects that make real sweeps hard to match:
 the firing start angle jitters from sweep to sweep, ranges carry Gaussian noise, weak returns
 (dark, far, grazing surfaces) are lost with a probability that grows as the returned power falls,
 mirror-like surfaces (glass, paint) return only near normal incidence, retroreflective signs
 saturate the intensity, and the sky returns nothing. Points come back in the sensor frame of the
-real nuScenes LIDAR_TOP (x right, y forward, z up), without the points on the ego body, as in
-nuScenes.
+real nuScenes LIDAR_TOP (x right, y forward, z up), without the points on the ego body, or
+with the body's own near-field returns (``ego_body``), as real scans have them.
 
 Example::
 

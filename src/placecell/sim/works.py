@@ -32,6 +32,7 @@ from placecell.sim.props import (
     instances,
 )
 from placecell.sim.roads import arclength, point_at, tangents
+from placecell.sim.street import KERB
 
 __all__ = ["Works"]
 
@@ -41,7 +42,6 @@ ZONE_DAYS = (14.0, 70.0)
 CONE_SPACING, BARRIER_SPACING = 4.0, 2.0
 FURNITURE_SPACING, FURNITURE_PRESENT = 25.0, 0.5
 WORKS_AGENT, FURNITURE_AGENT = 2_000_000, 3_000_000
-KERB = 0.15
 
 
 class Works:
