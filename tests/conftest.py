@@ -35,3 +35,14 @@ def street_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     out = tmp_path_factory.mktemp("street_world")
     return simulate("tiny", seed=0, out=out / "nuscenes")
+
+
+@pytest.fixture(scope="session")
+def sweep_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The clean ``tiny`` world with two 20 Hz sweeps before each keyframe (but a scene's
+    first): the sweep reader, leakage and learning-study tests run on it."""
+    from placecell.sim.realism import Realism
+    from placecell.sim.simulate import simulate
+
+    out = tmp_path_factory.mktemp("sweep_world") / "nuscenes"
+    return simulate("tiny", seed=0, out=out, sweeps=2, realism=Realism.preset("clean"))

@@ -276,3 +276,24 @@ def test_official_devkit_loads_it(street_world):
 def test_workers_give_the_same_bytes(street_world, tmp_path):
     parallel = simulate("tiny", seed=0, out=tmp_path / "par", workers=2)
     assert _hashes(parallel) == _hashes(street_world)
+
+
+def test_some_sweeps_leave_the_keyframes_as_they_were(micro, tmp_path):
+    """Two sweeps per keyframe: the keyframes are the same bytes as a world without sweeps, and
+    each sweep belongs to the sample of the keyframe after it, as in nuScenes."""
+    plain = simulate(micro, seed=3, out=tmp_path / "plain")
+    root = simulate(micro, seed=3, out=tmp_path / "two", sweeps=2)
+    assert read_marker(root)["sweeps"] == 2
+    t = _load(root, "v1.0-trainval")
+    keys = {sd["token"]: sd for sd in t["sample_data"] if sd["is_key_frame"]}
+    sweeps = [sd for sd in t["sample_data"] if not sd["is_key_frame"]]
+    first = sum(1 for sd in keys.values() if not sd["prev"])  # scenes' first keyframes
+    assert len(sweeps) == 2 * (len(keys) - first)
+    for sd in keys.values():
+        assert (plain / sd["filename"]).read_bytes() == (root / sd["filename"]).read_bytes()
+    key_of_sample = {sd["sample_token"]: sd for sd in keys.values()}
+    for sd in sweeps:
+        after = key_of_sample[sd["sample_token"]]
+        assert 0 < after["timestamp"] - sd["timestamp"] < 500_000
+    with pytest.raises(ValueError, match="0..9"):
+        simulate(micro, seed=3, out=tmp_path / "ten", sweeps=10)

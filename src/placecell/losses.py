@@ -122,10 +122,69 @@ class MaskedCrossEntropy(nn.Module):
         )
 
 
-def build_loss(cfg: LossConfig, head: str, neighbours: Tensor | np.ndarray) -> MaskedCrossEntropy:
+class SoftNeighbourCrossEntropy(MaskedCrossEntropy):
+    """Cross-entropy against a target spread over nearby cells instead of masking them.
+
+    With ``d_tc`` the distance in metres between the centres of cells ``t`` and ``c``:
+
+    1. ``q_c ∝ exp(-d_tc² / 2σ²)`` over ``t`` and the cells of ``Nb[t]``, summing to 1;
+    2. ``L = -Σ_c q_c log softmax(z)_c`` (margin and scale as in the masked loss).
+
+    A nearby cell is then a partial target, not a free pass: the embedding is pulled towards
+    every cell the scan nearly lies in. As σ → 0 this is the plain cross-entropy.
+    """
+
+    def __init__(self, neighbours: Tensor | np.ndarray, weights: Tensor | np.ndarray, **kw) -> None:
+        super().__init__(neighbours, **kw)
+        w = torch.as_tensor(weights, dtype=torch.float32)
+        if w.shape != self.neighbours.shape:
+            raise ValueError(f"weights {tuple(w.shape)} must match neighbours")
+        self.register_buffer("weights", w.masked_fill(self.neighbours < 0, 0.0), persistent=False)
+
+    def targets(self, targets: Tensor) -> tuple[Tensor, Tensor]:
+        """Columns (B, 1+M) and their target mass (B, 1+M): the target first, padding at 0."""
+        cols = torch.cat([targets[:, None], self.neighbours[targets].clamp_min(0)], 1)
+        mass = torch.cat(
+            [torch.ones_like(targets[:, None], dtype=torch.float32), self.weights[targets]], 1
+        )
+        return cols, mass / mass.sum(1, keepdim=True)
+
+    def forward(self, logits: Tensor, targets: Tensor) -> Tensor:
+        z = apply_margin(logits, targets, self.margin, self.m, self.scale)
+        cols, mass = self.targets(targets)
+        return -(mass * F.log_softmax(z, 1).gather(1, cols)).sum(1).mean()
+
+
+def gaussian_weights(neighbours: np.ndarray, centres: np.ndarray, sigma: float) -> np.ndarray:
+    """``exp(-d² / 2σ²)`` for every entry of the neighbour table (0 for padding); ``centres``
+    (C, 2) are the cell centres in metres."""
+    nb = np.asarray(neighbours)
+    d2 = ((centres[np.maximum(nb, 0)] - centres[:, None, :]) ** 2).sum(-1)
+    return np.where(nb >= 0, np.exp(-d2 / (2.0 * sigma * sigma)), 0.0).astype(np.float32)
+
+
+def soft_radius(sigma: float, cell_size: float, mask_radius: int) -> int:
+    """Cells that soft targets reach: 3σ, and at least the mask's radius."""
+    return max(int(mask_radius), int(math.ceil(3.0 * sigma / cell_size)))
+
+
+def build_loss(
+    cfg: LossConfig,
+    head: str,
+    neighbours: Tensor | np.ndarray,
+    centres: np.ndarray | None = None,
+) -> MaskedCrossEntropy:
     """The loss that fits ``model.head``: linear → plain masked CE; cosface/arcface → that margin.
 
-    ``neighbours`` is ``ClassSpace.neighbour_table(cfg.neighbour_radius)``.
+    ``neighbours`` is ``ClassSpace.neighbour_table(r)``: ``r = cfg.neighbour_radius`` for the
+    mask, :func:`soft_radius` for ``cfg.targets == "soft"``, which also needs the cell
+    ``centres`` (C, 2) in metres.
     """
     margin: Margin = "none" if head == "linear" else head  # type: ignore[assignment]
-    return MaskedCrossEntropy(neighbours, margin=margin, scale=cfg.scale, m=cfg.margin)
+    kw = {"margin": margin, "scale": cfg.scale, "m": cfg.margin}
+    if cfg.targets == "soft":
+        if centres is None:
+            raise ValueError("loss.targets=soft needs the cell centres")
+        weights = gaussian_weights(np.asarray(neighbours), centres, cfg.sigma)
+        return SoftNeighbourCrossEntropy(neighbours, weights, **kw)
+    return MaskedCrossEntropy(neighbours, **kw)

@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "bench_holdout",
     "bench_cells",
     "bench_realism",
+    "bench_learn",
     "bench_oxford",
     "demo",
 ]

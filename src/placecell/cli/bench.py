@@ -52,6 +52,32 @@ def published(out: Path, names: list[str], dest: Path | None) -> None:
     info(f"published {', '.join(p.name for p in written)} to [bold]{dest}[/bold]")
 
 
+def study_root(dataroot: Path | None, world: str | None) -> Path:
+    """The dataset of a study given by ``--dataroot PATH`` or ``--world NAME`` (worlds/NAME)."""
+    from placecell.config import home
+    from placecell.errors import ConfigError
+
+    if (dataroot is None) == (world is None):
+        raise ConfigError(
+            "--dataroot/--world",
+            "give exactly one of --dataroot PATH or --world NAME",
+            "e.g. --world small (worlds/small) or --dataroot /data/nuscenes",
+        )
+    return dataroot if dataroot is not None else home() / "worlds" / str(world)
+
+
+def unfinished(result: dict) -> None:
+    """Exit 1, saying what is missing, when a study has errors or runs that are not done."""
+    from placecell.console import info
+
+    if result["errors"] or any(m["status"] != "done" for m in result["methods"]):
+        info(
+            "[red]not everything is done:[/red] "
+            f"{', '.join(result['errors']) or 'see the status column'} (run again to retry)"
+        )
+        raise typer.Exit(1)
+
+
 def _stamp() -> str:
     return datetime.now().strftime("%Y%m%d-%H%M%S")
 

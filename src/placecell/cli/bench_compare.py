@@ -7,7 +7,16 @@ from pathlib import Path
 
 import typer
 
-from placecell.cli.bench import CONFIG, OVERRIDES, PUBLISH, _stamp, bench_app, published
+from placecell.cli.bench import (
+    CONFIG,
+    OVERRIDES,
+    PUBLISH,
+    _stamp,
+    bench_app,
+    published,
+    study_root,
+    unfinished,
+)
 
 
 @bench_app.command(
@@ -81,18 +90,11 @@ def compare(
     """
     from placecell.config import home, load_config
     from placecell.console import info, print_table
-    from placecell.errors import ConfigError
     from placecell.studies import provenance
     from placecell.studies.compare import ENCODERS, OBJECTIVES, parse_names, plan, run_compare
     from placecell.studies.compare_report import main_table, radius_table, verdict_lines
 
-    if (dataroot is None) == (world is None):
-        raise ConfigError(
-            "--dataroot/--world",
-            "give exactly one of --dataroot PATH or --world NAME",
-            "e.g. --world small (worlds/small) or --dataroot /data/nuscenes",
-        )
-    root = dataroot if dataroot is not None else home() / "worlds" / world
+    root = study_root(dataroot, world)
     base_seed = load_config(config, overrides or []).train.seed
     points = plan(
         parse_names(encoders, ENCODERS, "--encoders"),
@@ -135,9 +137,4 @@ def compare(
         ["compare.md", "recall_vs_time.png", "recall_vs_radius.png", "precision_recall.png"],
         publish,
     )
-    if result["errors"] or any(m["status"] != "done" for m in result["methods"]):
-        info(
-            "[red]not everything is done:[/red] "
-            f"{', '.join(result['errors']) or 'see the status column'} (run again to retry)"
-        )
-        raise typer.Exit(1)
+    unfinished(result)

@@ -31,10 +31,14 @@ def simulate(
         "-o",
         help="dataroot to write (empty, new, or a world written before with the same settings)",
     ),
-    sweeps: bool = typer.Option(
-        False,
+    sweeps: int = typer.Option(
+        0,
         "--sweeps",
-        help="also write the 20 Hz sweeps between keyframes (10x the ray casting and disk)",
+        min=0,
+        max=9,
+        help="also write this many of the nine 20 Hz sweeps before each keyframe, evenly spread "
+        "(each costs one keyframe's ray casting and disk; training reads them with "
+        "data.train_sweeps)",
     ),
     workers: int = typer.Option(
         0, "--workers", "-j", help="processes rendering logs (0: one per CPU, one for tiny jobs)"

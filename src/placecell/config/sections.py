@@ -45,11 +45,33 @@ class AugmentConfig(BaseModel):
         return self.num_points or max(1, self.nominal_points // self.decimation)
 
 
+class LevelConfig(BaseModel):
+    """One coarser level of cells (``loss.levels``): its own decoder on the shared embedding."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    cell_size: float = Field(gt=0, description="metres; a whole multiple of data.cell_size")
+    weight: float = Field(1.0, ge=0, description="its cross-entropy's weight in the sum")
+    neighbour_radius: int = Field(1, ge=0, description="its mask radius, in its own cells")
+
+
 class LossConfig(BaseModel):
     """Loss settings; the margin type follows ``model.head``
     (see :func:`placecell.losses.build_loss`)."""
 
     model_config = ConfigDict(extra="forbid")
+
+    targets: Literal["mask", "soft"] = Field(
+        "mask",
+        description="mask: neighbour cells at -inf (the paper); soft: the target mass spread "
+        "over nearby cells by a Gaussian of their distance (sigma)",
+    )
+    sigma: float = Field(1.0, gt=0, description="targets=soft: the Gaussian's sigma, metres")
+    levels: list[LevelConfig] = Field(
+        default_factory=list,
+        description="coarser cells trained beside the data.cell_size ones, e.g. "
+        "[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]",
+    )
 
     neighbour_radius: int = Field(
         default=1, ge=0, description="mask classes within r cells (1: 8 cells)"
@@ -95,6 +117,13 @@ class DataConfig(_Section):
     split_unit: Literal["keyframe", "scene"] = "keyframe"
     cell_size: float = Field(1.0, gt=0, description="grid cell size h in metres")
     holdout_map: str | None = None
+    train_sweeps: int = Field(
+        0,
+        ge=0,
+        le=9,
+        description="nuScenes: also train on this many 20 Hz sweeps before each training "
+        "keyframe, each labelled by its own pose (database and queries stay keyframes)",
+    )
 
     @model_validator(mode="after")
     def _holdout_needs_map(self) -> DataConfig:
@@ -142,6 +171,17 @@ class TrainConfig(_Section):
     )
     fused: bool = Field(
         True, description="adam/adamw: torch's fused kernel where the device has one"
+    )
+    head_lr: float | None = Field(
+        None, gt=0, description="the class decoders' learning rate (None: train.lr)"
+    )
+    head_weight_decay: float | None = Field(
+        None, ge=0, description="the class decoders' weight decay (None: train.weight_decay)"
+    )
+    head_optimizer: Literal["same", "sgd"] = Field(
+        "same",
+        description="same: the decoders in train.optimizer; sgd: their own SGD with "
+        "train.momentum, as face recognition trains its classifier",
     )
     head: Literal["full", "sampled"] = Field(
         "full",
@@ -228,6 +268,19 @@ class Config(_Section):
         if self.data.protocol == "autoplace" and "distance" not in self.eval.model_fields_set:
             # AutoPlace scores by exact pose: its queries have no cell of their own to share
             self.eval.distance = "pose"
+        for level in self.loss.levels:
+            ratio = level.cell_size / self.data.cell_size
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 2:
+                raise ValueError(
+                    f"loss.levels cell_size {level.cell_size} must be a whole multiple (2x or "
+                    f"more) of data.cell_size {self.data.cell_size}, so that each cell lies in "
+                    "one coarser cell"
+                )
+        if self.train.head == "sampled" and self.loss.targets == "soft":
+            raise ValueError(
+                "loss.targets=soft needs the dense head (train.head=full); the sampled head "
+                "keeps the mask"
+            )
         if self.train.head == "full" and self.train.extra_classes:
             raise ValueError(
                 f"train.extra_classes={self.train.extra_classes} pads the sampled head only; "

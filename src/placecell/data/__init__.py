@@ -48,11 +48,13 @@ def open_dataset(
     versions: Sequence[str] | None = None,
     *,
     min_points: int = points.MIN_POINTS,
+    sweeps: bool = False,
 ) -> Dataset:
     """Open a nuScenes dataroot, a KITTI odometry folder,
     Oxford benchmark_datasets or a scan folder + CSV.
 
     ``versions`` (nuScenes only) picks version folders; by default every subfolder with the tables.
+    ``sweeps`` (nuScenes only) also lists the 20 Hz sweeps between keyframes (``Dataset.sweeps``).
     """
     root = Path(root).expanduser()
     adapters = {
@@ -82,5 +84,12 @@ def open_dataset(
                 )
             raise DataError(root, "not a dataset folder this reader knows", LAYOUTS)
     if kind == "nuscenes":
-        return nuscenes.read(root, versions, min_points=min_points)
+        return nuscenes.read(root, versions, min_points=min_points, sweeps=sweeps)
+    if sweeps:
+        raise DataError(
+            root,
+            f"asked for the 20 Hz sweeps between keyframes, but this is a {kind} dataset, "
+            "where every scan is already a record",
+            "set data.train_sweeps=0 (sweeps exist in nuScenes only)",
+        )
     return adapters[kind].read(root, min_points=min_points)

@@ -83,6 +83,10 @@ class Dataset:
 
     ``name`` is the dataset folder's name (a label for reports), ``kind`` the adapter that read it,
     ``notes`` what the listing decided that a user should know (skipped sequences, duplicates).
+    ``sweeps`` (nuScenes, when asked for) maps a keyframe's token to the 20 Hz sweeps recorded
+    since the keyframe before it, in time order; training may draw them
+    (``data.train_sweeps``), while databases and queries stay keyframes. Their listing problems
+    are in ``sweep_problems``.
     """
 
     name: str
@@ -92,6 +96,8 @@ class Dataset:
     kind: str = ""
     notes: list[str] = field(default_factory=list)
     min_points: int = points.MIN_POINTS
+    sweeps: dict[str, list[ScanRecord]] = field(default_factory=dict)
+    sweep_problems: ProblemLog = field(default_factory=ProblemLog)
 
     def load(self, record: ScanRecord) -> np.ndarray:
         """(N, 5) float32 x, y, z, intensity, ring in the sensor frame; raises ScanError."""

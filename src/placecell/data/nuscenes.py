@@ -127,8 +127,15 @@ def _dangling(folder: Path, table: str, token: str, ref: str, target: str) -> Da
     )
 
 
-def read_version(root: Path, version: str) -> list[ScanRecord]:
-    """LIDAR_TOP keyframe records of one version folder, in table order."""
+def read_version(
+    root: Path, version: str, sweeps: bool = False
+) -> tuple[list[ScanRecord], dict[str, list[ScanRecord]]]:
+    """LIDAR_TOP keyframe records of one version folder, in table order, and with ``sweeps`` the
+    non-keyframe sweeps of each keyframe (keyed by its token, in time order).
+
+    A sweep belongs to the keyframe of its ``sample_token``: in nuScenes that is the keyframe
+    that follows it, so a keyframe's sweeps all lie between it and the scene's keyframe before it.
+    """
     folder = root / version
     with _fields(folder / "sensor.json"):
         lidar = {s["token"] for s in iter_table(folder, "sensor") if s["channel"] == CHANNEL}
@@ -145,12 +152,12 @@ def read_version(root: Path, version: str) -> list[ScanRecord]:
             if c["sensor_token"] in lidar
         }
     with _fields(folder / "sample_data.json"):
-        keyframes = [
+        rows = [
             sd
             for sd in iter_table(folder, "sample_data")
-            if sd["is_key_frame"] and sd["calibrated_sensor_token"] in calib
+            if (sweeps or sd["is_key_frame"]) and sd["calibrated_sensor_token"] in calib
         ]
-        needed = {sd["ego_pose_token"] for sd in keyframes}
+        needed = {sd["ego_pose_token"] for sd in rows}
     with _fields(folder / "ego_pose.json"):
         poses = {e["token"]: e for e in iter_table(folder, "ego_pose") if e["token"] in needed}
     with _fields(folder / "sample.json"):
@@ -163,9 +170,11 @@ def read_version(root: Path, version: str) -> list[ScanRecord]:
             for g in iter_table(folder, "log")
         }
     split = split_of(version)
-    records = []
+    records: list[ScanRecord] = []
+    key_of_sample: dict[str, str] = {}
+    others: list[tuple[str, ScanRecord]] = []
     with _fields(folder / "sample_data.json"):
-        for sd in keyframes:
+        for sd in rows:
             token = sd["token"]
             pose = poses.get(sd["ego_pose_token"])
             if pose is None:
@@ -186,31 +195,45 @@ def read_version(root: Path, version: str) -> list[ScanRecord]:
             if log is None:
                 raise _dangling(folder, "scene", scene_token, f"log {scene[1]}", "log")
             t, q = pose["translation"], pose["rotation"]
-            records.append(
-                ScanRecord(
-                    token=token,
-                    map_name=log[0],
-                    scene=scene[0],
-                    timestamp=int(sd["timestamp"]),
-                    x=float(t[0]),
-                    y=float(t[1]),
-                    yaw=yaw_of(q),
-                    path=root / sd["filename"],
-                    log=log[1],
-                    split=split,
-                    fmt="nuscenes",
-                    translation=(float(t[0]), float(t[1]), float(t[2])),
-                    rotation=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                )
+            record = ScanRecord(
+                token=token,
+                map_name=log[0],
+                scene=scene[0],
+                timestamp=int(sd["timestamp"]),
+                x=float(t[0]),
+                y=float(t[1]),
+                yaw=yaw_of(q),
+                path=root / sd["filename"],
+                log=log[1],
+                split=split,
+                fmt="nuscenes",
+                translation=(float(t[0]), float(t[1]), float(t[2])),
+                rotation=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
             )
-    return records
+            if sd["is_key_frame"]:
+                records.append(record)
+                key_of_sample[sd["sample_token"]] = token
+            else:
+                others.append((sd["sample_token"], record))
+    by_key: dict[str, list[ScanRecord]] = {}
+    for sample, record in others:
+        key = key_of_sample.get(sample)
+        if key is not None:  # a sweep whose sample has no LIDAR_TOP keyframe has no place
+            by_key.setdefault(key, []).append(record)
+    for group in by_key.values():
+        group.sort(key=lambda r: (r.timestamp, r.token))
+    return records, by_key
 
 
 def read(
-    root: Path, versions: Sequence[str] | None = None, *, min_points: int = points.MIN_POINTS
+    root: Path,
+    versions: Sequence[str] | None = None,
+    *,
+    min_points: int = points.MIN_POINTS,
+    sweeps: bool = False,
 ) -> Dataset:
     """All LIDAR_TOP keyframes of ``versions`` (default: every version folder), sorted by
-    (map, time)."""
+    (map, time); with ``sweeps`` also the 20 Hz sweeps of each keyframe (``Dataset.sweeps``)."""
     root = Path(root)
     available = version_folders(root)
     if isinstance(versions, str):
@@ -234,8 +257,11 @@ def read(
     records: list[ScanRecord] = []
     notes: list[str] = []
     seen: set[str] = set()
+    by_key: dict[str, list[ScanRecord]] = {}
     for v in versions:
-        fresh = read_version(root, v)
+        fresh, fresh_sweeps = read_version(root, v, sweeps)
+        for key, group in fresh_sweeps.items():
+            by_key.setdefault(key, group)
         kept = [r for r in fresh if r.token not in seen]
         if len(kept) < len(fresh):
             notes.append(
@@ -253,4 +279,6 @@ def read(
         kind="nuscenes",
         notes=notes,
         min_points=min_points,
+        sweeps=by_key,
+        sweep_problems=check_files([r for g in by_key.values() for r in g], min_points),
     )

@@ -203,6 +203,20 @@ class ClassSpace:
             filled[rows] += 1
         return table
 
+    def coarsen(self, factor: int) -> tuple[ClassSpace, np.ndarray]:
+        """The space of cells ``factor`` times larger, and each class's coarse class id (C,).
+
+        ``floor(floor(x / h) / k) = floor(x / (k h))`` for a whole ``k``, so a scan's coarse
+        cell follows from its fine one, and the coarse ids obey φ as if built from the scans.
+        """
+        if int(factor) != factor or factor < 1:
+            raise ValueError(f"the coarsening factor must be a whole number >= 1, got {factor!r}")
+        k = int(factor)
+        parents = self.cells.copy()
+        parents[:, :2] = np.floor_divide(parents[:, :2], k)
+        coarse = ClassSpace(self.cell_size * k, self.map_names, np.unique(parents, axis=0))
+        return coarse, coarse.ids_of_cells(parents)
+
     # persistence ----------------------------------------------------------------------------
     def checksum(self) -> str:
         """sha256 of cell size, map names and cell table: checkpoints refuse another class set."""

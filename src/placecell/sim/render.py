@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from placecell.sim.drives import LogPlan, ScenePlan
+from placecell.sim.drives import KEYFRAME_EVERY, LogPlan, ScenePlan
 from placecell.sim.nuscenes_writer import Annotation, SweepFile, Tokens, lidar_filename, log_tables
 from placecell.sim.props import AgentBox
 from placecell.sim.raycast import Raycaster
@@ -25,6 +25,7 @@ from placecell.sim.world import World
 __all__ = ["LogResult", "DateSensor", "render_log", "points_in_boxes"]
 
 
+MAX_SWEEPS = KEYFRAME_EVERY - 1  # 20 Hz sweeps between two 2 Hz keyframes
 SPARSE = 1000  # a sweep with fewer points is reported (the sensor was boxed in by something)
 WET_DAYS = {"boston": 126 / 365, "singapore": 167 / 365}  # rain days a year
 
@@ -125,16 +126,27 @@ class DateSensor:
         return pts, boxes, s2m
 
 
+def sweep_offsets(sweeps: int) -> list[int]:
+    """Which of the nine sweeps between two keyframes (offsets 1..9 of the 20 Hz poses) to write:
+    ``sweeps`` of them, evenly spread, e.g. 1 → [5], 2 → [3, 7], 9 → 1..9."""
+    if not 0 <= sweeps <= MAX_SWEEPS:
+        raise ValueError(f"sweeps must lie in 0..{MAX_SWEEPS} per keyframe, got {sweeps}")
+    return [int((i + 1) * KEYFRAME_EVERY / (sweeps + 1) + 0.5) for i in range(sweeps)]
+
+
 def render_log(
     world: World,
     log: LogPlan,
     n_azimuth: int,
     root: Path,
     static: dict[str, list[dict]],
-    sweeps: bool = False,
+    sweeps: int = 0,
 ) -> Generator[None, None, LogResult]:
-    """Ray-cast every keyframe (and, with ``sweeps``, every 20 Hz sweep between keyframes) of
-    ``log``, writing ``samples/LIDAR_TOP`` / ``sweeps/LIDAR_TOP`` files under ``root``."""
+    """Ray-cast every keyframe (and ``sweeps`` of the nine 20 Hz sweeps before each keyframe but
+    a scene's first, :func:`sweep_offsets`) of ``log``, writing ``samples/LIDAR_TOP`` /
+    ``sweeps/LIDAR_TOP`` files under ``root``. Each sweep draws from its own seeds, so the
+    keyframes are the same bytes whatever ``sweeps`` is."""
+    wanted = set(sweep_offsets(sweeps))
     date = DateSensor(world, log.date_index, n_azimuth)
     files: list[SweepFile] = []
     sparse: list[str] = []
@@ -146,7 +158,7 @@ def render_log(
         last_key = int(np.flatnonzero(scene.key)[-1])
         for k in range(last_key + 1):
             key = bool(scene.key[k])
-            if not (key or sweeps):
+            if not (key or k % KEYFRAME_EVERY in wanted):
                 continue
             pts, boxes, s2m = date.sweep(scene, traffic, k, log.index)
             name = lidar_filename(log.logfile, int(scene.t_us[k]), key)

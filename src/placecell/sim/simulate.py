@@ -38,7 +38,7 @@ from placecell.sim.nuscenes_writer import (
 )
 from placecell.sim.profiles import Profile, get_profile
 from placecell.sim.realism import EFFECTS, Realism
-from placecell.sim.render import SPARSE, LogResult, render_log
+from placecell.sim.render import MAX_SWEEPS, SPARSE, LogResult, render_log
 from placecell.sim.world import World, rng_for
 
 __all__ = ["simulate", "MARKER", "read_marker"]
@@ -57,7 +57,7 @@ def read_marker(root: Path) -> dict | None:
         return None
 
 
-def _prepare(root: Path, profile: str, seed: int, sweeps: bool, realism: Realism) -> bool:
+def _prepare(root: Path, profile: str, seed: int, sweeps: int, realism: Realism) -> bool:
     """Check the output folder; True when the requested world is already complete there."""
     if not root.exists() or not any(root.iterdir()):
         return False
@@ -69,7 +69,7 @@ def _prepare(root: Path, profile: str, seed: int, sweeps: bool, realism: Realism
             "Refusing to overwrite it: pick an empty or new --out folder",
         )
     theirs = Realism.preset("clean", on=marker.get("effects", []))  # older worlds: clean
-    same = (marker.get("profile"), marker.get("seed"), marker.get("sweeps"), theirs) == (
+    same = (marker.get("profile"), marker.get("seed"), marker_sweeps(marker), theirs) == (
         profile,
         seed,
         sweeps,
@@ -81,7 +81,7 @@ def _prepare(root: Path, profile: str, seed: int, sweeps: bool, realism: Realism
         raise DataError(
             root,
             f"holds a simulated world of profile {marker.get('profile')!r}, seed "
-            f"{marker.get('seed')}, sweeps {marker.get('sweeps')}, realism "
+            f"{marker.get('seed')}, {marker_sweeps(marker)} sweeps per keyframe, realism "
             f"{marker.get('realism', 'clean (an older world)')}",
             "Pick another --out folder, or delete this one to replace it",
         )
@@ -100,10 +100,16 @@ def _write_marker(root: Path, marker: dict) -> None:
     os.replace(tmp, root / MARKER)
 
 
-def _n_sweeps(log: LogPlan, sweeps: bool) -> int:
-    if not sweeps:
-        return log.n_keyframes
-    return sum(int(np.flatnonzero(s.key)[-1]) + 1 for s in log.scenes)
+def marker_sweeps(marker: dict) -> int:
+    """Sweeps per keyframe of a world's marker (older markers say true for all nine)."""
+    value = marker.get("sweeps", 0)
+    return MAX_SWEEPS if value is True else int(value or 0)
+
+
+def _n_sweeps(log: LogPlan, sweeps: int) -> int:
+    """Files rendered for ``log``: each keyframe, and ``sweeps`` sweeps before every keyframe
+    but a scene's first."""
+    return log.n_keyframes + sweeps * sum(int(s.key.sum()) - 1 for s in log.scenes)
 
 
 # ---- rendering, in this process or in workers -------------------------------------------------
@@ -112,7 +118,7 @@ _WORKER: dict = {}
 
 
 def _worker_init(
-    profile: str, seed: int, root: str, sweeps: bool, static: dict, effects: list[str]
+    profile: str, seed: int, root: str, sweeps: int, static: dict, effects: list[str]
 ) -> None:
     _WORKER.update(
         profile=get_profile(profile),
@@ -155,7 +161,7 @@ def _run(
     plans: dict[str, list[LogPlan]],
     root: Path,
     static: dict,
-    sweeps: bool,
+    sweeps: int,
     seed: int,
     workers: int,
 ) -> list[LogResult]:
@@ -248,10 +254,10 @@ def _tables(
     return versions
 
 
-def _readme(prof: Profile, seed: int, sweeps: bool, realism: Realism, counts: dict) -> str:
+def _readme(prof: Profile, seed: int, sweeps: int, realism: Realism, counts: dict) -> str:
     rows = "\n".join(f"| {m} | {c['trainval']} | {c['test']} |" for m, c in sorted(counts.items()))
-    sweeps_on = "on" if sweeps else "off"
-    sweeps_flag = " --sweeps" if sweeps else ""
+    sweeps_on = f"{sweeps} per keyframe" if sweeps else "off"
+    sweeps_flag = f" --sweeps {sweeps}" if sweeps else ""
     on = realism.enabled()
     flags = " --realism clean" + "".join(f" --with {e}" for e in on)
     if len(on) * 2 >= len(EFFECTS):
@@ -280,17 +286,21 @@ def simulate(
     profile: str,
     seed: int,
     out: Path,
-    sweeps: bool = False,
+    sweeps: int = 0,
     workers: int | None = None,
     realism: Realism | None = None,
 ) -> Path:
     """Write (or find complete) the simulated world ``profile`` / ``seed`` under ``out``; returns
-    the dataroot. ``workers`` processes render logs (None: one for small jobs, else every CPU);
-    ``realism`` picks the street effects (None: all of them)."""
+    the dataroot. ``sweeps`` (0-9) 20 Hz sweeps are written before every keyframe but a scene's
+    first (:func:`~placecell.sim.render.sweep_offsets`); ``workers`` processes render logs (None:
+    one for small jobs, else every CPU); ``realism`` picks the street effects (None: all)."""
     prof = get_profile(profile)
     root = Path(out)
     realism = Realism() if realism is None else realism
-    if _prepare(root, prof.name, int(seed), bool(sweeps), realism):
+    sweeps = MAX_SWEEPS if sweeps is True else int(sweeps)
+    if not 0 <= sweeps <= MAX_SWEEPS:
+        raise ValueError(f"sweeps must lie in 0..{MAX_SWEEPS} per keyframe, got {sweeps}")
+    if _prepare(root, prof.name, int(seed), sweeps, realism):
         info(
             f"[green]{root}[/green]: simulated world '{prof.name}' seed {seed} "
             f"({realism.name}) is already there"
@@ -302,7 +312,7 @@ def simulate(
         "version": __version__,
         "profile": prof.name,
         "seed": int(seed),
-        "sweeps": bool(sweeps),
+        "sweeps": sweeps,
         "realism": realism.name,
         "effects": realism.enabled(),
         "status": "writing",
@@ -316,7 +326,7 @@ def simulate(
     static = static_tables(Tokens(rng_for(int(seed), "static")))
     map_rng = Tokens(rng_for(int(seed), "maps"))
     map_tokens = {loc: map_rng() for loc in worlds}
-    results = _run(prof, worlds, plans, root, static, bool(sweeps), int(seed), int(workers))
+    results = _run(prof, worlds, plans, root, static, sweeps, int(seed), int(workers))
     (root / "maps").mkdir(exist_ok=True)
     for loc, world in worlds.items():
         mask = world.road_mask(MAP_RESOLUTION, world.network.sidewalk)
@@ -329,7 +339,7 @@ def simulate(
         loc: {s: sum(log.n_keyframes for log in plans[loc] if log.split == s) for s in VERSIONS}
         for loc in worlds
     }
-    (root / "README.md").write_text(_readme(prof, int(seed), bool(sweeps), realism, counts))
+    (root / "README.md").write_text(_readme(prof, int(seed), sweeps, realism, counts))
     marker.update(
         status="complete",
         keyframes=counts,

@@ -45,6 +45,7 @@ from placecell.studies.compare_collect import SCAN_CONTEXT, collect
 from placecell.studies.compare_latency import model_latency, scan_context_latency
 from placecell.studies.compare_measure import LATENCY_FILE, evaluate_snapshots, read_snapshots
 from placecell.studies.compare_report import write_compare
+from placecell.studies.recipes import applies, recipe_overrides, sized
 from placecell.studies.runner import (
     EVAL_FOLDER,
     REDO_HINT,
@@ -74,10 +75,11 @@ class ComparePoint:
     encoder: str
     objective: str
     seed: int
+    recipe: str = ""  # a name of placecell.studies.recipes.RECIPES; "" is the config as it is
 
     @property
     def method(self) -> str:
-        return f"{self.encoder}-{self.objective}"
+        return f"{self.encoder}-{self.objective}" + (f"-{self.recipe}" if self.recipe else "")
 
     @property
     def name(self) -> str:
@@ -89,6 +91,7 @@ class ComparePoint:
             *ENCODER_OVERRIDES.get(self.encoder, []),
             f"train.objective={self.objective}",
             f"train.seed={self.seed}",
+            *recipe_overrides(self.recipe),
         ]
 
 
@@ -117,12 +120,23 @@ def parse_names(text: str, allowed: Sequence[str], option: str) -> list[str]:
 
 
 def plan(
-    encoders: Sequence[str], objectives: Sequence[str], seeds: Sequence[int]
+    encoders: Sequence[str],
+    objectives: Sequence[str],
+    seeds: Sequence[int],
+    recipes: Sequence[str] = ("",),
 ) -> list[ComparePoint]:
     """Every run, seed outermost: a killed compare has a whole comparison on its first seed
-    early."""
+    early. A recipe that does not apply to an objective (a class-head change for contrastive
+    training) is left out for it."""
     return list(
-        dict.fromkeys(ComparePoint(e, o, s) for s in seeds for e in encoders for o in objectives)
+        dict.fromkeys(
+            ComparePoint(e, o, s, r)
+            for s in seeds
+            for e in encoders
+            for o in objectives
+            for r in recipes
+            if applies(r, o)
+        )
     )
 
 
@@ -197,11 +211,17 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
     return every
 
 
-def ensure_point(cfg: Config, out: Path, name: str, snapshots: int) -> StudyRun:
+def ensure_point(
+    cfg: Config, out: Path, name: str, snapshots: int, every: int | None = None
+) -> StudyRun:
     """Pilot (when the configuration has no run yet), choose the snapshot interval, then train to
-    the end and evaluate."""
+    the end and evaluate. ``every`` fixes the interval (steps) instead: no pilot."""
     from placecell.training.loop import train
 
+    if every is not None:
+        full = cfg.model_copy(deep=True)
+        full.train.snapshot_every = every
+        return ensure_run(full, out, name)
     folders = run_folders(out, name)
     piloted = not folders or not RunDir(folders[0]).last.is_file()
     if piloted:
@@ -264,8 +284,14 @@ def run_compare(
     latency_queries: int = 200,
     command: str | None = None,
     snapshot_evals: bool = True,
+    samples: int | None = None,
+    snapshot_samples: int | None = None,
 ) -> dict[str, Any]:
     """Run (or finish) the whole comparison in ``out``; returns (and writes) compare.json's content.
+
+    ``samples`` sizes every run's schedule to about that many training samples (its epochs from
+    its own training set, which sweeps make larger), and ``snapshot_samples`` snapshots every
+    that many samples: curves against samples seen, compute-matched across recipes.
 
     A run that fails with an error other than a data / config problem is recorded as failed and
     the comparison goes on; run again to retry it. ``snapshot_evals=False`` trains and evaluates
@@ -278,6 +304,8 @@ def run_compare(
             out, "nothing to compare", "give --encoders and --objectives, or --scan-context"
         )
     cfgs = point_configs(config, contrastive_config, dataroot, points, overrides, budget_minutes)
+    if samples:
+        cfgs = [sized(cfg, samples) for cfg in cfgs]
     base = (
         cfgs[0]
         if cfgs
@@ -297,6 +325,8 @@ def run_compare(
         "latency_queries": latency_queries,
         "pilot_steps": PILOT_STEPS,
         "snapshot_evals": snapshot_evals,
+        "samples": samples,
+        "snapshot_samples": snapshot_samples,
     }
     actions: dict[str, str] = {}
     errors: dict[str, str] = {}
@@ -319,7 +349,8 @@ def run_compare(
         info(f"[{i}/{len(points)}] {point.name}")
 
         def job(point: ComparePoint = point, cfg: Config = cfg) -> None:
-            done = ensure_point(cfg, out, point.name, snapshots)
+            every = max(snapshot_samples // cfg.train.batch_size, 1) if snapshot_samples else None
+            done = ensure_point(cfg, out, point.name, snapshots, every)
             actions[point.name] = done.action
             steps = read_training_metrics(done.run_dir, REDO_HINT)["steps"]
             if snapshot_evals:

@@ -86,12 +86,17 @@ def check_compatible(path: Path, ckpt: dict[str, Any], cfg: Config, classes: Cla
             f"this run asks for {cfg.train.objective}",
             "resume with the run's own config (omit --config) or start a new run",
         )
-    for key in ("head", "extra_classes"):  # the shape of the class head
-        old, new = getattr(old_cfg.train, key), getattr(cfg.train, key)
+    pairs = [
+        (f"train.{k}", getattr(old_cfg.train, k), getattr(cfg.train, k))
+        for k in ("head", "extra_classes", "head_optimizer")
+    ]
+    old_levels = [lv.model_dump() for lv in old_cfg.loss.levels]
+    pairs.append(("loss.levels", old_levels, [lv.model_dump() for lv in cfg.loss.levels]))
+    for key, old, new in pairs:  # the shape of the class heads and their optimiser
         if old != new:
             raise CheckpointError(
                 path,
-                f"the checkpoint was trained with train.{key}={old}, this run asks for {new}",
+                f"the checkpoint was trained with {key}={old}, this run asks for {new}",
                 "resume with the run's own config (omit --config) or start a new run",
             )
     old_model = old_cfg.model.resolved().model_dump(mode="json")

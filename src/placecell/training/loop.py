@@ -41,7 +41,7 @@ from placecell.training import checkpoint as ck
 from placecell.training import distributed
 from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
-from placecell.training.optim import build_optimizer, build_scheduler
+from placecell.training.optim import build_optimizers, build_scheduler
 from placecell.training.progress import VAL_METRIC, Progress, progress_bar, update_best
 from placecell.training.sampled_head import RowTraining
 from placecell.training.setup import (
@@ -104,8 +104,12 @@ class Trainer:
         batches = make_batches(self.objective, scans, cfg, dist)
         self.steps = batches.steps
         self.loader = make_loader(scans, batches, cfg.train.workers, device.type == "cuda")
-        self.optimizer = build_optimizer(self.model.parameters(), cfg.train)
+        self.levels = getattr(self.objective, "levels", None)
+        self.optimizer, self.head_opt = build_optimizers(self.model, self.levels, cfg.train)
         self.scheduler = build_scheduler(self.optimizer, cfg.train, self.steps)
+        self.head_sched = (
+            build_scheduler(self.head_opt, cfg.train, self.steps) if self.head_opt else None
+        )
         sampled = cfg.train.head == "sampled"
         self.rows = RowTraining(self.objective.head, cfg.train, self.steps) if sampled else None
         self.prog = Progress()
@@ -203,9 +207,14 @@ class Trainer:
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
             out = self.objective.loss(self.net, batch.to(self.device))
         self.optimizer.zero_grad(set_to_none=True)
+        if self.head_opt is not None:
+            self.head_opt.zero_grad(set_to_none=True)
         out.loss.backward()
         self.optimizer.step()
         self.scheduler.step()
+        if self.head_opt is not None:
+            self.head_opt.step()
+            self.head_sched.step()
         if self.rows is not None:
             self.rows.step()
         return float(out.loss.item()), out.correct, out.count
@@ -294,6 +303,15 @@ class Trainer:
             "logbook": self.book.state(),
             "train_seconds": p.train_seconds,
             **({"head": head} if head else {}),
+            **({"levels": self.levels.state_dict()} if self.levels is not None else {}),
+            **(
+                {
+                    "head_optimizer": self.head_opt.state_dict(),
+                    "head_scheduler": ck.scheduler_state(self.head_sched),
+                }
+                if self.head_opt is not None
+                else {}
+            ),
         }
         for path in paths:
             ck.save_checkpoint(path, state)
@@ -322,6 +340,11 @@ class Trainer:
         load_state(self.model, ckpt["model"], path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
+        if self.levels is not None:
+            self.levels.load_state_dict(ckpt["levels"])
+        if self.head_opt is not None:
+            self.head_opt.load_state_dict(ckpt["head_optimizer"])
+            self.head_sched.load_state_dict(ckpt["head_scheduler"])
         self.prog = Progress(
             ckpt["epoch"],
             ckpt["epoch_step"],
@@ -384,6 +407,13 @@ class Trainer:
             f"{self.steps} steps/epoch × {cfg.train.epochs} epochs "
             f"on {self.device} × {self.dist.world_size}"
         )
+        if "sweeps" in listing:
+            sw = listing["sweeps"]
+            book.write(
+                f"with {sw['drawn']} sweeps ({sw['per_keyframe']} per training keyframe at most; "
+                f"{sw['outside_training_cells']} more lie in cells no training keyframe holds "
+                "and have no class, left out)"
+            )
         if listing["count"]:
             book.write(
                 f"{listing['count']} training scans skipped at listing: {listing['by_kind']}"

@@ -69,18 +69,23 @@ class Objective(nn.Module):
 
 
 class ClassificationObjective(Objective):
-    """The paper's: masked cross-entropy over the decoder's class logits (computed in float32)."""
+    """The paper's: masked cross-entropy over the decoder's class logits (computed in float32),
+    plus the weighted losses of coarser cells when ``levels`` is given
+    (:mod:`placecell.training.levels`)."""
 
     name, has_head = "classification", True
 
-    def __init__(self, criterion: nn.Module) -> None:
+    def __init__(self, criterion: nn.Module, levels: nn.Module | None = None) -> None:
         super().__init__()
         self.criterion = criterion
+        self.levels = levels
 
     def loss(self, model: nn.Module, batch: Batch) -> StepResult:
-        _, logits = model(batch.points)
+        emb, logits = model(batch.points)
         logits = logits.float()
         loss = self.criterion(logits, batch.labels)
+        if self.levels is not None:
+            loss = loss + self.levels(emb.float(), batch.labels)
         correct = (logits.argmax(1) == batch.labels).sum().item()
         return StepResult(loss, float(correct), len(batch))
 

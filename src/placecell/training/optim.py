@@ -33,6 +33,30 @@ def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
+def build_optimizers(
+    model: torch.nn.Module, extra: torch.nn.Module | None, cfg: TrainConfig
+) -> tuple[torch.optim.Optimizer, torch.optim.Optimizer | None]:
+    """The run's optimiser, and a second one for the class decoders when they train apart.
+
+    The decoders are ``model.head`` and ``extra`` (the coarser levels' decoders). With
+    ``train.head_lr`` / ``head_weight_decay`` they get their own parameter group; with
+    ``train.head_optimizer=sgd`` their own SGD with momentum (returned second, stepped on the
+    same schedule). With neither, one group over everything, exactly the paper recipe's.
+    """
+    head = [p for m in (model.head, extra) if m is not None for p in m.parameters()]
+    mine = {id(p) for p in head}
+    body = [p for p in model.parameters() if id(p) not in mine]
+    lr = cfg.lr if cfg.head_lr is None else cfg.head_lr
+    wd = cfg.weight_decay if cfg.head_weight_decay is None else cfg.head_weight_decay
+    if cfg.head_optimizer == "sgd" and head:
+        sgd = torch.optim.SGD(head, lr=lr, momentum=cfg.momentum, weight_decay=wd)
+        return build_optimizer(body, cfg), sgd
+    if cfg.head_lr is None and cfg.head_weight_decay is None:
+        return build_optimizer(body + head, cfg), None
+    groups = [{"params": body}] + ([{"params": head, "lr": lr, "weight_decay": wd}] if head else [])
+    return build_optimizer(groups, cfg), None
+
+
 def build_row_optimizer(head, cfg: TrainConfig) -> torch.optim.Optimizer:
     """The lazy twin of :func:`build_optimizer` for a sampled head's rows (``train.head=sampled``):
     adam → :class:`~placecell.models.partial_fc.RowAdam`, adamw → its decoupled form, sgd →

@@ -92,19 +92,25 @@ class PartialFCObjective(Objective):
 
     name, has_head = "classification", False
 
-    def __init__(self, head: PartialFCHead) -> None:
+    def __init__(self, head: PartialFCHead, levels: nn.Module | None = None) -> None:
         super().__init__()
         self.head = head
+        self.levels = levels
 
     def loss(self, model: nn.Module, batch: Batch) -> StepResult:
         emb, _ = model(batch.points)
         with torch.autocast(emb.device.type, enabled=False):  # the softmax over 10⁶ rows in float32
             loss = self.head(emb.float(), batch.labels)
+            if self.levels is not None:
+                loss = loss + self.levels(emb.float(), batch.labels)
         return StepResult(loss, float(self.head.last_top1.sum().item()), len(batch))
 
 
-def build_partial_fc(cfg: Config, classes: ClassSpace, dim: int) -> PartialFCObjective:
-    """The objective of ``train.head=sampled``: margin and scale from ``model.head`` / ``loss``."""
+def build_partial_fc(
+    cfg: Config, classes: ClassSpace, dim: int, levels: nn.Module | None = None
+) -> PartialFCObjective:
+    """The objective of ``train.head=sampled``: margin and scale from ``model.head`` / ``loss``;
+    ``levels`` (dense, small) add the coarser cells' losses."""
     t = cfg.train
     total, nb, hard = padded_tables(
         classes, cfg.loss.neighbour_radius, t.hard_negatives, t.extra_classes, t.seed
@@ -121,7 +127,7 @@ def build_partial_fc(cfg: Config, classes: ClassSpace, dim: int) -> PartialFCObj
         m=cfg.loss.margin,
         seed=t.seed,
     )
-    return PartialFCObjective(head)
+    return PartialFCObjective(head, levels)
 
 
 class RowTraining:

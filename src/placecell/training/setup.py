@@ -18,20 +18,23 @@ from placecell.data import open_dataset
 from placecell.data.base import Dataset, ProblemLog, problem_summary
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation.retrieval import EmbedSettings, quick_recall
-from placecell.losses import build_loss
 from placecell.places.labels import ClassSpace
 from placecell.places.protocols import Split, make_split
+from placecell.places.sweeps import training_sweeps
 from placecell.runs import RunDir, atomic_write_text, create_run, find_run
 from placecell.training import distributed
 from placecell.training.data import TrainScans
+from placecell.training.levels import build_levels, class_loss
 from placecell.training.objectives import ClassificationObjective, ContrastiveObjective, Objective
 from placecell.training.sampled_head import build_partial_fc
 
 
 def prepare_data(cfg: Config) -> tuple[Any, Any, list, np.ndarray, dict[str, Any]]:
-    """Dataset, split and the labelled training scans;
-    scans that failed the listing check are left out."""
-    dataset = open_dataset(cfg.data.dataroot)
+    """Dataset, split and the labelled training scans (keyframes, then ``data.train_sweeps``
+    sweeps of each, :mod:`placecell.places.sweeps`); scans that failed the listing check are
+    left out and reported."""
+    per_key = cfg.data.train_sweeps
+    dataset = open_dataset(cfg.data.dataroot, sweeps=per_key > 0)
     try:
         split = make_split(
             dataset.records,
@@ -46,7 +49,7 @@ def prepare_data(cfg: Config) -> tuple[Any, Any, list, np.ndarray, dict[str, Any
             f"cannot make the {cfg.data.protocol} split: {exc}",
             "check the data section of the config",
         ) from None
-    bad = {p.token: p for p in dataset.problems.problems}
+    bad = {p.token: p for p in dataset.problems.problems + dataset.sweep_problems.problems}
     train_records = split.train_records()
     records = [r for r in train_records if r.token not in bad]
     skipped = [bad[r.token] for r in train_records if r.token in bad]
@@ -57,8 +60,32 @@ def prepare_data(cfg: Config) -> tuple[Any, Any, list, np.ndarray, dict[str, Any
             f"({len(train_records)} listed, {len(skipped)} with file problems)",
             "check the dataset (`placecell stats`) and data.protocol / data.holdout_map",
         )
+    labels = split.classes.class_ids(records)
+    sweeps: dict[str, Any] = {}
+    if per_key:
+        if not dataset.sweeps:
+            raise ConfigError(
+                "data.train_sweeps",
+                f"{per_key} sweeps per keyframe asked for, but {dataset.root} lists no sweeps",
+                "write them (`placecell simulate --sweeps N`, or the nuScenes sweeps archive) "
+                "or set data.train_sweeps=0",
+            )
+        drawn = training_sweeps(dataset.sweeps, records, per_key)
+        usable = [r for r in drawn if r.token not in bad]
+        skipped += [bad[r.token] for r in drawn if r.token in bad]
+        ids = split.classes.class_ids(usable)
+        records = records + [r for r, c in zip(usable, ids) if c >= 0]
+        labels = np.concatenate([labels, ids[ids >= 0]])
+        sweeps = {
+            "per_keyframe": per_key,
+            "drawn": int((ids >= 0).sum()),
+            "outside_training_cells": int((ids < 0).sum()),
+            "with_file_problems": len(drawn) - len(usable),
+        }
     listing = problem_summary(ProblemLog(skipped))
-    return dataset, split, records, split.classes.class_ids(records), listing
+    if sweeps:
+        listing["sweeps"] = sweeps
+    return dataset, split, records, labels, listing
 
 
 def make_batches(objective: Any, scans: TrainScans, cfg: Config, dist: distributed.Dist) -> Any:
@@ -101,12 +128,12 @@ def build_objective(cfg: Config, classes: ClassSpace, dim: int | None = None) ->
     """
     if cfg.train.objective == "contrastive":
         return ContrastiveObjective(cfg.contrastive)
+    if dim is None and (cfg.train.head == "sampled" or cfg.loss.levels):
+        raise ValueError("train.head=sampled and loss.levels: build_objective needs the dim")
+    levels = build_levels(cfg, classes, dim) if cfg.loss.levels else None
     if cfg.train.head == "sampled":
-        if dim is None:
-            raise ValueError("train.head=sampled: build_objective needs the embedding dim")
-        return build_partial_fc(cfg, classes, dim)
-    neighbours = classes.neighbour_table(cfg.loss.neighbour_radius)  # once per run
-    return ClassificationObjective(build_loss(cfg.loss, cfg.model.head, neighbours))
+        return build_partial_fc(cfg, classes, dim, levels)
+    return ClassificationObjective(class_loss(cfg, classes, cfg.loss.neighbour_radius), levels)
 
 
 def seed_everything(cfg: TrainConfig) -> None:

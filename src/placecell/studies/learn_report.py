@@ -1,0 +1,161 @@
+"""``placecell bench learn``'s table and curves, from the compare study's ``compare.json``.
+
+Samples seen is the unit: every run snapshots every ``snapshot_samples`` samples and each
+snapshot is scored on the validation queries (Recall@1 at 9 and 18 m, mean over maps). The
+table gives those numbers per recipe (mean over seeds) at each budget; ``learn_curves.png``
+draws them against samples seen and against training seconds, with Scan Context (training-free)
+as a line. The goal lines compare recipes at equal budgets.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from placecell.evaluation.schema import RECALL_1
+from placecell.runs import atomic_write_text
+from placecell.studies import provenance
+from placecell.studies.compare_collect import SCAN_CONTEXT
+from placecell.studies.recipes import RECIPES, SWEEPS
+
+RADII = ("9", "18")
+
+
+def curves(method: dict[str, Any], radius: str) -> dict[int, list[float]]:
+    """Samples seen → that snapshot's Recall@1 at ``radius`` for every seed that reached it."""
+    out: dict[int, list[float]] = {}
+    for run in method["runs"]:
+        for point in run.get("curve") or []:
+            value = point[RECALL_1].get(radius)
+            if value is not None and point.get("samples"):
+                out.setdefault(int(point["samples"]), []).append(float(value))
+    return dict(sorted(out.items()))
+
+
+def seconds_curve(method: dict[str, Any], radius: str) -> list[tuple[float, float]]:
+    """(training seconds, Recall@1) of the first seed's snapshots."""
+    runs = [r for r in method["runs"] if r.get("curve")]
+    return [(p["train_seconds"], p[RECALL_1][radius]) for p in runs[0]["curve"]] if runs else []
+
+
+def scan_context(result: dict[str, Any]) -> dict[str, float]:
+    for m in result["methods"]:
+        if m["method"] == SCAN_CONTEXT and m["status"] == "done":
+            return {r: m[RECALL_1]["mean"][r]["mean"] for r in RADII if r in m[RECALL_1]["mean"]}
+    return {}
+
+
+def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """One row per method: Recall@1 at 9 / 18 m at every budget (mean over seeds, n seeds)."""
+    trained = [m for m in result["methods"] if m["method"] != SCAN_CONTEXT]
+    budgets = sorted({s for m in trained for s in curves(m, RADII[0])})
+    rows = []
+    for m in trained:
+        c9, c18 = curves(m, "9"), curves(m, "18")
+        cells = [
+            f"{np.mean(c9[b]):.3f} / {np.mean(c18[b]):.3f}" if b in c9 and b in c18 else "–"
+            for b in budgets
+        ]
+        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells])
+    sc = scan_context(result)
+    if sc:
+        line = f"{sc.get('9', float('nan')):.3f} / {sc.get('18', float('nan')):.3f}"
+        rows.append([SCAN_CONTEXT, "–", *([line] * len(budgets))])
+    return ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets]], rows
+
+
+def goal_lines(result: dict[str, Any]) -> list[str]:
+    """Classification against contrastive on the same data (with sweeps: the contrastive
+    ``sweeps`` run) at every common budget, per encoder and recipe."""
+    by = {m["method"]: m for m in result["methods"] if m["method"] != SCAN_CONTEXT}
+    lines = []
+    for name, m in by.items():
+        if m["objective"] != "classification":
+            continue
+        recipe = name.removeprefix(f"{m['encoder']}-classification").lstrip("-")
+        same_data = "sweeps" if set(SWEEPS) <= set(RECIPES.get(recipe, [])) else ""
+        twin_name = f"{m['encoder']}-contrastive-{same_data or 'paper'}"
+        twin = by.get(twin_name)
+        if twin is None:
+            continue
+        for r in RADII:
+            mine, theirs = curves(m, r), curves(twin, r)
+            common = [b for b in mine if b in theirs]
+            if not common:
+                continue
+            wins = sum(np.mean(mine[b]) >= np.mean(theirs[b]) for b in common)
+            lines.append(
+                f"{name} against {twin_name} at {r} m: at least as good at {wins} of "
+                f"{len(common)} budgets"
+            )
+    return lines
+
+
+def render_markdown(result: dict[str, Any]) -> str:
+    columns, rows = learn_table(result)
+    table = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    table += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(
+        [
+            "# Learning study: Recall@1 against samples seen",
+            "",
+            f"Command: `{result.get('command', '?')}`",
+            "",
+            f"Machine: {provenance.describe(result.get('machine', {}))}",
+            "",
+            "Validation queries, Recall@1 at 9 m / 18 m, mean over maps (and over seeds), at each "
+            "snapshot. One cosine schedule per run spans the largest budget, so the smaller "
+            "budgets are snapshots on the way, not runs scheduled for them.",
+            "",
+            *table,
+            "",
+            *[f"- {line}" for line in goal_lines(result)],
+            "",
+            "![Recall@1 against samples seen and training time](learn_curves.png)",
+            "",
+        ]
+    )
+
+
+def plot(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharey="row")
+    sc = scan_context(result)
+    for row, r in enumerate(RADII):
+        for m in result["methods"]:
+            if m["method"] == SCAN_CONTEXT:
+                continue
+            c = curves(m, r)
+            style = "-" if m["objective"] == "classification" else "--"
+            if c:
+                axes[row, 0].plot(
+                    list(c), [np.mean(v) for v in c.values()], style, marker="o", label=m["method"]
+                )
+            t = seconds_curve(m, r)
+            if t:
+                axes[row, 1].plot(*zip(*t), style, marker="o", label=m["method"])
+        for col, xlabel in enumerate(("samples seen", "training seconds (first seed)")):
+            ax = axes[row, col]
+            if r in sc:
+                ax.axhline(sc[r], color="black", linestyle=":", label="Scan Context")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(f"val Recall@1 at {r} m")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def write_learn(result: dict[str, Any], out: Path) -> None:
+    """``learn.md`` and ``learn_curves.png`` in the study folder (atomic writes)."""
+    plot(result, out / "learn_curves.png")
+    atomic_write_text(out / "learn.md", render_markdown(result))

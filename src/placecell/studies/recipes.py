@@ -1,0 +1,62 @@
+"""Training recipes of the learning study: the paper's, each sample-efficiency change alone, and
+their combination, as config overrides on one base config.
+
+* ``paper`` — the config as it is (the paper's recipe on the preset's encoder);
+* ``sweeps`` — also the 20 Hz sweeps before each training keyframe (``data.train_sweeps``);
+* ``levels`` — 4 m and 16 m cells beside the 1 m ones (``loss.levels``);
+* ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
+* ``head`` — the decoders on their own SGD with momentum at lr 0.1 and weight decay 5e-4, as
+  arcface_torch trains its classifier (``train.head_optimizer=sgd``);
+* ``best`` — all of them.
+
+Only ``sweeps`` changes what contrastive training sees; the others change the class head, which
+contrastive training does not have, so :func:`applies` leaves them out for it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from placecell.config import Config
+from placecell.errors import ConfigError
+
+SWEEPS = ["data.train_sweeps=4"]
+LEVELS = ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"]
+SOFT = ["loss.targets=soft", "loss.sigma=1.0"]
+HEAD = ["train.head_optimizer=sgd", "train.head_lr=0.1", "train.head_weight_decay=0.0005"]
+RECIPES: dict[str, list[str]] = {
+    "paper": [],
+    "sweeps": SWEEPS,
+    "levels": LEVELS,
+    "soft": SOFT,
+    "head": HEAD,
+    "best": SWEEPS + LEVELS + SOFT + HEAD,
+}
+FOR_CONTRASTIVE = ("paper", "sweeps")
+
+
+def recipe_overrides(name: str) -> list[str]:
+    """The overrides of recipe ``name`` ("" is none); a ConfigError names an unknown one."""
+    if not name:
+        return []
+    if name not in RECIPES:
+        raise ConfigError(
+            "--recipes", f"unknown recipe {name!r}", f"choose from {', '.join(RECIPES)}"
+        )
+    return list(RECIPES[name])
+
+
+def applies(recipe: str, objective: str) -> bool:
+    """Whether a recipe changes anything for ``objective`` (class-head changes: classification)."""
+    return objective == "classification" or not recipe or recipe in FOR_CONTRASTIVE
+
+
+def sized(cfg: Config, samples: int) -> Config:
+    """``cfg`` with its epochs set so that its schedule spans about ``samples`` training samples
+    (at least one epoch), counted on its own training set (keyframes and any sweeps)."""
+    from placecell.training.setup import prepare_data
+
+    n_train = len(prepare_data(cfg)[2])
+    out = cfg.model_copy(deep=True)
+    out.train.epochs = max(1, math.ceil(samples / max(n_train, 1)))
+    return out

@@ -1,0 +1,97 @@
+"""``placecell bench learn`` on the tiny world with sweeps: every recipe trains for the same
+samples, snapshots are scored at fixed sample counts, and the table is those scores."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from helpers import tiny_overrides
+from placecell.cli import app
+from placecell.config import load_config
+from placecell.config.presets import preset_dir
+from placecell.errors import ConfigError
+from placecell.studies.compare import plan
+from placecell.studies.compare_measure import SNAPSHOT_EVALS
+from placecell.studies.learn_report import curves, learn_table
+from placecell.studies.recipes import RECIPES, recipe_overrides
+from placecell.studies.runner import run_folders
+
+
+def test_plan_gives_contrastive_only_the_recipes_that_change_it():
+    points = plan(["pointnet2"], ["classification", "contrastive"], [0], list(RECIPES))
+    names = [p.name for p in points]
+    assert "pointnet2-classification-best-seed0" in names
+    assert "pointnet2-contrastive-sweeps-seed0" in names
+    assert "pointnet2-contrastive-levels-seed0" not in names
+    assert len(points) == len(RECIPES) + 2
+    with pytest.raises(ConfigError, match="unknown recipe"):
+        recipe_overrides("magic")
+    best = load_config("lite", recipe_overrides("best"))
+    assert best.data.train_sweeps == 4 and len(best.loss.levels) == 2
+    assert best.loss.targets == "soft" and best.train.head_optimizer == "sgd"
+
+
+def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
+    out = tmp_path / "learn"
+    overrides = tiny_overrides("train.max_steps=6", "train.val_every=0", without=("train.epochs",))
+    res = CliRunner().invoke(
+        app,
+        [
+            "bench",
+            "learn",
+            "--dataroot",
+            str(sweep_world),
+            "--config",
+            str(preset_dir() / "lite.yaml"),
+            "--recipes",
+            "paper,best",
+            "--encoders",
+            "pointnet2",
+            "--seeds",
+            "1",
+            "--samples",
+            "48",
+            "--every",
+            "16",
+            "--out",
+            str(out),
+            *overrides,
+        ],
+    )
+    assert res.exit_code == 0, (res.output, res.exception)
+    result = json.loads((out / "compare.json").read_text())
+    methods = {m["method"]: m for m in result["methods"]}
+    assert set(methods) == {
+        "pointnet2-classification-paper",
+        "pointnet2-classification-best",
+        "pointnet2-contrastive-paper",
+        "scan-context",
+    }
+    for name, m in methods.items():
+        if name == "scan-context":
+            continue
+        assert sorted(curves(m, "18")) == [16, 32, 48]  # every 16 samples, to 48
+        run = Path(run_folders(out, f"{name}-seed0")[0])
+        snap = json.loads((run / SNAPSHOT_EVALS / "step-0000004.json").read_text())
+        assert curves(m, "9")[32] == [snap["recall@1"]["9"]]
+    best_run = Path(run_folders(out, "pointnet2-classification-best-seed0")[0])
+    cfg = load_config(best_run / "config.yaml")
+    assert cfg.data.train_sweeps == 4 and cfg.train.epochs == 1
+    metrics = json.loads((best_run / "metrics.json").read_text())
+    assert metrics["listing_problems"]["sweeps"]["drawn"] > 0
+    columns, rows = learn_table(result)
+    assert columns == ["method", "seeds", "0.016 k", "0.032 k", "0.048 k"]
+    paper = next(r for r in rows if r[0] == "pointnet2-classification-paper")
+    c9, c18 = (
+        curves(methods["pointnet2-classification-paper"], "9"),
+        curves(methods["pointnet2-classification-paper"], "18"),
+    )
+    assert paper[4] == f"{np.mean(c9[48]):.3f} / {np.mean(c18[48]):.3f}"
+    md = (out / "learn.md").read_text()
+    assert "scan-context" in md and "Command: `" in md and "Machine: " in md
+    assert (out / "learn_curves.png").stat().st_size > 10_000
