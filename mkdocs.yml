@@ -29,6 +29,7 @@ nav:
   - Studies:
       - How studies work: studies/index.md
       - Baselines side by side: studies/compare.md
+      - Learning from fewer samples: studies/learn.md
       - Hold one map out: studies/holdout.md
       - Cell size and neighbour mask: studies/cells.md
       - Unmatched queries: studies/unmatched.md

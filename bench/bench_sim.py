@@ -28,7 +28,7 @@ def _disk_bytes(root: Path) -> int:
     return sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
 
 
-def bench_profile(name: str, seed: int, out: Path, workers: int | None, sweeps: bool) -> dict:
+def bench_profile(name: str, seed: int, out: Path, workers: int | None, sweeps: int) -> dict:
     """Write one profile into ``out`` (must not exist) and measure it."""
     start = time.perf_counter()
     root = simulate(name, seed=seed, out=out, sweeps=sweeps, workers=workers)
@@ -38,7 +38,7 @@ def bench_profile(name: str, seed: int, out: Path, workers: int | None, sweeps: 
     return {
         "profile": name,
         "seed": seed,
-        "sweeps_on": sweeps,
+        "sweeps_per_keyframe": sweeps,
         "workers": workers,
         "seconds": round(seconds, 2),
         "keyframes_trainval": sum(c["trainval"] for c in kf.values()),
@@ -58,7 +58,7 @@ def main(
     profiles: str = typer.Option("tiny,small", help="comma-separated profile names"),
     seed: int = typer.Option(0, help="world seed"),
     workers: int = typer.Option(0, help="rendering processes (0: the simulator's default)"),
-    sweeps: bool = typer.Option(False, help="also write the 20 Hz sweeps"),
+    sweeps: int = typer.Option(0, min=0, max=9, help="also write N 20 Hz sweeps per keyframe"),
     keep: Path | None = typer.Option(None, help="write the worlds under this folder and keep them"),
 ) -> None:
     """Benchmark `placecell simulate` on the named profiles."""
