@@ -26,6 +26,7 @@ nav:
   - Protocols and metrics: protocols.md
   - Model and training: training.md
   - Scaling the classifier: sampled-head.md
+  - "Deploy: export the model": deploy.md
   - Studies:
       - How studies work: studies/index.md
       - Baselines side by side: studies/compare.md

@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "evaluate",
     "index",
     "localize",
+    "export",
     "bench",
     "bench_compare",
     "bench_holdout",

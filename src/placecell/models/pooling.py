@@ -98,4 +98,7 @@ def bn_relu_max(z: Tensor, bn: nn.BatchNorm1d, sign: Tensor) -> Tensor:
     else:
         mean, var = sign * bn.running_mean, bn.running_var
     invstd = torch.rsqrt(var + bn.eps)
+    if not torch.is_grad_enabled():  # the forward alone, in plain ops (tracers can export it)
+        xhat = (z.amax(dim=1).to(mean.dtype) - mean) * invstd
+        return torch.relu(bn.weight.abs() * xhat + bn.bias)
     return _NormReluMax.apply(z, bn.weight.abs(), bn.bias, mean, invstd, bn.training)

@@ -74,7 +74,10 @@ def farthest_point_sample(xyz: Tensor, count: int) -> Tensor:
         chosen = [far]
         for _ in range(1, count):
             probe = torch.gather(probes, 2, far.expand(b, 5, 1)).transpose(1, 2)  # (B, 1, 5)
-            torch.minimum(dist, torch.bmm(probe, points), out=dist)
+            if torch.jit.is_tracing():  # exporters take no out= arguments
+                dist = torch.minimum(dist, torch.bmm(probe, points))
+            else:
+                torch.minimum(dist, torch.bmm(probe, points), out=dist)
             far = dist.argmax(dim=2, keepdim=True)
             chosen.append(far)
     return torch.cat(chosen, dim=1).view(b, count)

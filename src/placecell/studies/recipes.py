@@ -5,7 +5,7 @@ their combination, as config overrides on one base config.
 * ``sweeps`` — also the 20 Hz sweeps before each training keyframe (``data.train_sweeps``);
 * ``levels`` — 4 m and 16 m cells beside the 1 m ones (``loss.levels``);
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
-* ``head`` — the decoders on their own SGD with momentum at lr 0.1 and weight decay 5e-4, as
+* ``head`` — the decoders on their own SGD with momentum at lr 1.0 and weight decay 5e-4, as
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
 * ``best`` — all of them.
 
@@ -23,7 +23,7 @@ from placecell.errors import ConfigError
 SWEEPS = ["data.train_sweeps=4"]
 LEVELS = ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"]
 SOFT = ["loss.targets=soft", "loss.sigma=1.0"]
-HEAD = ["train.head_optimizer=sgd", "train.head_lr=0.1", "train.head_weight_decay=0.0005"]
+HEAD = ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"]
 RECIPES: dict[str, list[str]] = {
     "paper": [],
     "sweeps": SWEEPS,

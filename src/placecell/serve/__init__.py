@@ -1,0 +1,1 @@
+"""Deployment: the embedding model exported without its decoder (:mod:`.export`)."""
