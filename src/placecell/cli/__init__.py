@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "index",
     "localize",
     "export",
+    "serve",
     "bench",
     "bench_compare",
     "bench_holdout",

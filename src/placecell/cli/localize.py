@@ -36,58 +36,24 @@ def localize(
 
     from placecell.console import print_table
     from placecell.data.points import format_for_path, load_points
-    from placecell.evaluation.embed import embed_scan
-    from placecell.evaluation.index import PlaceIndex, model_checksum
-    from placecell.evaluation.retrieval import EmbedSettings
-    from placecell.models.trained import load_trained
+    from placecell.serve.localizer import Localizer, torch_embedder
 
-    trained = load_trained(checkpoint, device)
-    index = PlaceIndex.load(
-        index_dir,
-        expect_model_checksum=model_checksum(trained.model),
-        expect_cell_size=trained.config.data.cell_size,
-    )
-    if map_name is not None and map_name not in index.maps:
+    localizer = Localizer(torch_embedder(checkpoint, device), index_dir)
+    if map_name is not None and map_name not in localizer.maps:
         raise typer.BadParameter(
-            f"map {map_name!r} is not in {index_dir}; it has {', '.join(index.maps)}"
+            f"map {map_name!r} is not in {index_dir}; it has {', '.join(localizer.maps)}"
         )
     points = load_points(scan_file, format_for_path(scan_file))
     t0 = time.perf_counter()
-    e = EmbedSettings.from_config(trained.config)
-    emb = embed_scan(
-        trained.model,
-        points,
-        scan_file.name,
-        decimation=e.decimation,
-        seed=e.seed,
-        num_points=e.num_points,
-        device=device,
-    )
+    emb = localizer.embedder.embed(localizer.embedder.prepare(points, scan_file.name)[None])
     t1 = time.perf_counter()
-    scores, rows = index.search(map_name, emb, k) if map_name else index.search_all(emb, k)
+    answer = localizer.search(emb, k, map_name)[0]
     t2 = time.perf_counter()
-    keep = rows[0] >= 0
-    rows, scores = rows[0][keep], scores[0][keep]
-    meta = index.meta
-    hits = [
-        {
-            "rank": i + 1,
-            "token": meta.token[r],
-            "map": meta.map[r],
-            "x": float(meta.x[r]),
-            "y": float(meta.y[r]),
-            "yaw": float(meta.yaw[r]),
-            "cell_x": float(c[0]),
-            "cell_y": float(c[1]),
-            "class_id": int(meta.class_id[r]),
-            "score": float(s),
-        }
-        for i, (r, s, c) in enumerate(zip(rows, scores, meta.cell_xy(rows)))
-    ]
+    hits = answer["results"]
     timing = {"embed_ms": (t1 - t0) * 1e3, "search_ms": (t2 - t1) * 1e3}
     if json_out:
         typer.echo(
-            json.dumps({"scan": str(scan_file), "index": str(index_dir), "results": hits, **timing})
+            json.dumps({"scan": str(scan_file), "index": str(index_dir), **answer, **timing})
         )
         return
     columns = ["rank", "map", "x", "y", "yaw", "cell_x", "cell_y", "score", "token"]
@@ -95,6 +61,7 @@ def localize(
         f"{scan_file.name}: top {len(hits)} places",
         columns,
         [[h[c] for c in columns] for h in hits],
-        caption=f"score: {index.schema['score']}; embed {timing['embed_ms']:.1f} ms, "
+        caption=f"score: {localizer.index.schema['score']}; matched: {answer['matched']}; "
+        f"embed {timing['embed_ms']:.1f} ms, "
         f"search {timing['search_ms']:.2f} ms",
     )

@@ -124,12 +124,7 @@ def load_points(path: Path, fmt: str, min_points: int = MIN_POINTS) -> np.ndarra
             problem = _check_size(path, size, fmt, 0)
             if problem is not None:
                 raise problem
-            if fmt in RAW_LAYOUTS:
-                dtype, n = RAW_LAYOUTS[fmt]
-                raw = np.fromfile(f, dtype=dtype).reshape(-1, n)
-                data = None
-            else:
-                raw, data = None, f.read()
+            data = f.read()
     except FileNotFoundError:
         raise ScanError(
             path, "missing file", f"the listing names this scan but it does not exist: {_RESTORE}"
@@ -142,7 +137,24 @@ def load_points(path: Path, fmt: str, min_points: int = MIN_POINTS) -> np.ndarra
         raise ScanError(
             path, f"unreadable file: {exc.strerror}", "check the file's permissions"
         ) from None
+    return decode_points(data, fmt, path, min_points)
+
+
+def decode_points(
+    data: bytes, fmt: str, source: Path | str = "<bytes>", min_points: int = MIN_POINTS
+) -> np.ndarray:
+    """The bytes of one scan in ``fmt`` → (N, 5) float32, as :func:`load_points` (which reads the
+    file and calls this); ``source`` names the scan in errors (a path, or a request)."""
+    path = Path(source)
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown scan format {fmt!r}; one of {FORMATS}")
+    problem = _check_size(path, len(data), fmt, 0)
+    if problem is not None:
+        raise problem
     drop_nonfinite = False
+    if fmt in RAW_LAYOUTS:
+        dtype, n = RAW_LAYOUTS[fmt]
+        raw = np.frombuffer(data, dtype=dtype).reshape(-1, n).copy()
     if fmt == "nuscenes":
         points = raw
     elif fmt == "kitti":

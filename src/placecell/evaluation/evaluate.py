@@ -27,6 +27,7 @@ Example::
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -54,6 +55,7 @@ from placecell.evaluation.retrieval import (
     retrieve,
 )
 from placecell.evaluation.retrievals_csv import read_csv, write_csv
+from placecell.evaluation.schema import pr_key
 from placecell.models.place_model import PlaceModel
 from placecell.places.protocols import Split
 from placecell.runs import atomic_write_json, atomic_write_text, json_safe
@@ -180,8 +182,27 @@ def evaluate_with(
     write_outputs(result, ret, meta, out_dir)
     if keep_index is not None:
         index.schema.update(keep_index)
+        index.schema["match_threshold"] = json_safe(match_thresholds(result["metrics"], radii))
         index.save(out_dir / INDEX_FOLDER)
     return result
+
+
+def match_thresholds(metrics: dict[str, Any], radii: Sequence[float]) -> dict[str, Any]:
+    """Per map, the score at which the validation queries' top-1 reaches F1max (at 18 m, or the
+    largest radius below it): the service's "this place is on the map" line."""
+    radius = max((r for r in radii if r <= 18.0), default=max(radii))
+    rk = f"{float(radius):g}"
+    maps = metrics.get("sets", {}).get("val", {}).get("maps", {})
+    return {
+        "radius": radius,
+        "query_set": "val",
+        "rule": "F1max of the top-1 score",
+        "maps": {
+            name: m["radii"][rk].get(pr_key("threshold"))
+            for name, m in maps.items()
+            if rk in m["radii"]
+        },
+    }
 
 
 def write_outputs(result: dict, ret: M.Retrievals, meta: dict, out_dir: Path) -> None:
