@@ -26,7 +26,7 @@ nav:
   - Protocols and metrics: protocols.md
   - Model and training: training.md
   - Scaling the classifier: sampled-head.md
-  - "Deploy: export the model": deploy.md
+  - "Deploy: export and serve": deploy.md
   - Studies:
       - How studies work: studies/index.md
       - Baselines side by side: studies/compare.md
