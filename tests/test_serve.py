@@ -221,3 +221,32 @@ def test_the_exported_model_serves_the_same_places(served, tmp_path):
     a, b = answers(onnx, scans, 3), answers(eager, scans, 3)
     assert [x["results"][0]["token"] for x in a] == [x["results"][0]["token"] for x in b]
     assert [x["matched"] for x in a] == [x["matched"] for x in b]
+
+
+def test_schemathesis_finds_no_server_error(served):
+    """Property-based requests from the OpenAPI schema (a few hundred in all): never a 5xx."""
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+
+    url, *_ = served
+    schema = schemathesis.openapi.from_url(f"{url}/openapi.json")
+    checked = []
+    for result in schema.get_all_operations():
+        operation = result.ok()
+
+        @settings(
+            max_examples=60,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            database=None,
+            derandomize=True,
+        )
+        @given(case=operation.as_strategy())
+        def no_5xx(case) -> None:
+            for headers in ({"X-API-Key": KEY}, {}):
+                res = case.call(base_url=url, headers=headers, timeout=30)
+                assert res.status_code < 500, (case.path, res.status_code, res.text[:300])
+
+        no_5xx()
+        checked.append(operation.label)
+    assert {"POST /localize", "POST /localize/batch", "GET /maps"} <= set(checked)

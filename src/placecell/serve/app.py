@@ -168,7 +168,16 @@ def create_app(
         emb = await batcher.embed(inputs)
         return localizer.search(emb, k, map_name)
 
-    @app.post("/localize", response_model=Answer)
+    body_schema = {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+        }
+    }
+
+    @app.post("/localize", response_model=Answer, openapi_extra=body_schema)
     async def localize(
         request: Request,
         k: int = Query(5, ge=1, le=MAX_K, description="places to return"),
