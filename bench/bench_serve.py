@@ -1,0 +1,178 @@
+"""Load on the localization service over loopback: latency percentiles, throughput, errors and
+memory, at several concurrencies, against a real ``placecell serve`` process.
+
+    .venv/bin/python bench/bench_serve.py --index I (--checkpoint C | --model M) \\
+        --scans worlds/small/samples/LIDAR_TOP [--concurrency 1,8,32] [--requests 500] \\
+        [--soak 10000] [--markdown docs/results/serve-small/serve.md]
+
+The server listens on a free 127.0.0.1 port; requests are the ``.pcd.bin`` files of ``--scans``
+in turn, sent by an httpx async client with that many requests in flight, bounded by
+``--requests`` per level and ``--max-seconds`` overall. ``--soak`` more requests (concurrency 8)
+measure the server's RSS growth. Prints one JSON object and a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from placecell.console import print_table
+from placecell.runs import atomic_write_text
+from placecell.studies import provenance
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+async def load(url: str, bodies: list[bytes], n: int, concurrency: int, deadline: float) -> dict:
+    latencies, errors, sent = [], 0, 0
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60) as client:
+
+        async def worker(w: int) -> None:
+            nonlocal errors, sent
+            while sent < n and time.monotonic() < deadline:
+                i = sent
+                sent += 1
+                t0 = time.perf_counter()
+                res = await client.post("/localize?k=5", content=bodies[i % len(bodies)])
+                latencies.append((time.perf_counter() - t0) * 1e3)
+                errors += res.status_code != 200
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker(w) for w in range(concurrency)))
+        wall = time.perf_counter() - t0
+    lat = np.array(latencies)
+    return {
+        "concurrency": concurrency,
+        "requests": len(lat),
+        "errors": errors,
+        "p50_ms": float(np.percentile(lat, 50)),
+        "p95_ms": float(np.percentile(lat, 95)),
+        "p99_ms": float(np.percentile(lat, 99)),
+        "requests_per_s": len(lat) / wall,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--index", type=Path, required=True)
+    ap.add_argument("--checkpoint", type=Path)
+    ap.add_argument("--model", type=Path)
+    ap.add_argument("--scans", type=Path, required=True, help="a folder of .pcd.bin scans")
+    ap.add_argument("--concurrency", default="1,8,32")
+    ap.add_argument("--requests", type=int, default=500)
+    ap.add_argument("--soak", type=int, default=0)
+    ap.add_argument("--max-seconds", type=float, default=600)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--markdown", type=Path)
+    args = ap.parse_args()
+    bodies = [p.read_bytes() for p in sorted(args.scans.glob("*.pcd.bin"))[:200]]
+    if not bodies:
+        sys.exit(f"{args.scans}: no .pcd.bin scans")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    source = (
+        ["--checkpoint", str(args.checkpoint)] if args.checkpoint else ["--model", str(args.model)]
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "placecell.cli",
+        "serve",
+        "--index",
+        str(args.index),
+        *source,
+        "--port",
+        str(port),
+        "--threads",
+        str(args.threads),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + args.max_seconds
+    try:
+        while True:
+            try:
+                if httpx.get(f"{url}/health", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    sys.exit("the server did not start")
+                time.sleep(0.2)
+        asyncio.run(load(url, bodies, 20, 1, deadline))  # warm-up
+        levels = [int(c) for c in args.concurrency.split(",")]
+        rows = [asyncio.run(load(url, bodies, args.requests, c, deadline)) for c in levels]
+        soak = None
+        if args.soak:
+            before = rss_mb(proc.pid)
+            run = asyncio.run(load(url, bodies, args.soak, 8, deadline))
+            after = rss_mb(proc.pid)
+            soak = {
+                **run,
+                "rss_before_mb": before,
+                "rss_after_mb": after,
+                "rss_growth": after / before - 1,
+            }
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    result = {
+        "source": source,
+        "threads": args.threads,
+        "levels": rows,
+        "soak": soak,
+        "machine": provenance.machine(),
+    }
+    print(json.dumps(result))
+    cols = ["concurrency", "requests", "errors", "p50 ms", "p95 ms", "p99 ms", "requests/s"]
+    table = [
+        [
+            r["concurrency"],
+            r["requests"],
+            r["errors"],
+            f"{r['p50_ms']:.1f}",
+            f"{r['p95_ms']:.1f}",
+            f"{r['p99_ms']:.1f}",
+            f"{r['requests_per_s']:.1f}",
+        ]
+        for r in rows
+    ]
+    print_table("placecell serve over loopback", cols, table)
+    if args.markdown:
+        lines = [
+            f"Command: `python bench/bench_serve.py --index I {source[0]} M --scans S "
+            f"--concurrency {args.concurrency} --requests {args.requests} --soak {args.soak} "
+            f"--threads {args.threads}`; machine: {provenance.describe(result['machine'])}.",
+            "",
+            "| " + " | ".join(cols) + " |",
+            "|" + "---|" * len(cols),
+            *["| " + " | ".join(str(c) for c in r) + " |" for r in table],
+            "",
+        ]
+        if soak:
+            lines += [
+                f"Soak: {soak['requests']:,} requests at concurrency 8, {soak['errors']} errors; "
+                f"server RSS {soak['rss_before_mb']:.0f} MB → {soak['rss_after_mb']:.0f} MB "
+                f"({100 * soak['rss_growth']:+.1f} %).",
+                "",
+            ]
+        atomic_write_text(args.markdown, "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
