@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 DEVKIT_VENV ?= .venv-devkit
 
-.PHONY: demo test test-slow lint format docs venv devkit bench clean
+.PHONY: demo test test-slow lint format docs venv devkit browser bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,10 +21,15 @@ $(DEVKIT_VENV)/.installed:
 venv: $(VENV)/.installed
 devkit: $(DEVKIT_VENV)/.installed
 
+# The viewer's browser test drives Debian's chromium through Playwright (its own download is not used).
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+browser:
+	@command -v chromium >/dev/null || ($(SUDO) apt-get update -q && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -q chromium)
+
 demo: venv
 	$(VENV)/bin/placecell demo
 
-test: venv devkit lint
+test: venv devkit browser lint
 	PLACECELL_DEVKIT_PYTHON=$(abspath $(DEVKIT_VENV))/bin/python OMP_NUM_THREADS=2 $(PY) -m pytest -q -m "not slow"
 
 # ruff, configured in pyproject.toml: lint and the formatter's check (`make format` applies it).

@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "localize",
     "export",
     "serve",
+    "view",
     "bench",
     "bench_compare",
     "bench_holdout",
