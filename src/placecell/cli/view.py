@@ -23,6 +23,12 @@ def view(
     host: str = typer.Option("127.0.0.1", "--host"),
     port: int = typer.Option(8001, "--port", min=0, max=65535),
     images: bool = typer.Option(True, "--images/--no-images", help="BEV pictures of the scans."),
+    screenshot: Path | None = typer.Option(
+        None,
+        "--screenshot",
+        help="With --out: also save a PNG of the page with its first "
+        "query picked (Playwright and a chromium on PATH).",
+    ),
 ) -> None:
     """Per map: the database trajectory and the queries coloured by hit or miss at the chosen
     radius; click a query for its top-K on the map, distances, scores and BEV pictures."""
@@ -36,6 +42,11 @@ def view(
     if out is not None:
         write_page(eval_dir, out, compare, images)
         info(f"[green]{out}[/green]: open it in a browser")
+        if screenshot is not None:
+            from placecell.serve.view import take_screenshot
+
+            take_screenshot(out, screenshot)
+            info(f"[green]{screenshot}[/green]: the page with its first query picked")
         return
     page = render_page(page_data(eval_dir, compare, images)).encode("utf-8")
 

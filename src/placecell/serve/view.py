@@ -172,3 +172,26 @@ def render_page(data: dict[str, Any]) -> str:
 def write_page(folder: Path, out: Path, other: Path | None = None, images: bool = True) -> Path:
     atomic_write_text(Path(out), render_page(page_data(folder, other, images)))
     return Path(out)
+
+
+def take_screenshot(page_file: Path, png: Path, chromium: str | None = None) -> Path:
+    """A PNG of the page with its first query picked, taken by chromium through Playwright."""
+    import shutil
+
+    from playwright.sync_api import sync_playwright
+
+    browser_path = chromium or shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser_path is None:
+        raise DataError(
+            Path("chromium"), "no chromium on PATH", "install it (Debian: apt install chromium)"
+        )
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=browser_path, args=["--no-sandbox"])
+        page = browser.new_page(viewport={"width": 1400, "height": 820})
+        page.goto(Path(page_file).resolve().as_uri())
+        items = page.locator("#list li")
+        if items.count():
+            items.first.click()
+        page.screenshot(path=str(png))
+        browser.close()
+    return Path(png)
