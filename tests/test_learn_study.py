@@ -85,7 +85,7 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     metrics = json.loads((best_run / "metrics.json").read_text())
     assert metrics["listing_problems"]["sweeps"]["drawn"] > 0
     columns, rows = learn_table(result)
-    assert columns == ["method", "seeds", "0.016 k", "0.032 k", "0.048 k"]
+    assert columns == ["method", "seeds", "0.016 k", "0.032 k", "0.048 k", "end"]
     paper = next(r for r in rows if r[0] == "pointnet2-classification-paper")
     c9, c18 = (
         curves(methods["pointnet2-classification-paper"], "9"),

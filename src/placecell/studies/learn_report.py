@@ -48,9 +48,11 @@ def scan_context(result: dict[str, Any]) -> dict[str, float]:
 
 
 def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """One row per method: Recall@1 at 9 / 18 m at every budget (mean over seeds, n seeds)."""
+    """One row per method: Recall@1 at 9 / 18 m at every ``--every`` budget (mean over seeds),
+    and at the end of its schedule (whose sample count depends on its training set)."""
     trained = [m for m in result["methods"] if m["method"] != SCAN_CONTEXT]
-    budgets = sorted({s for m in trained for s in curves(m, RADII[0])})
+    every = result.get("snapshot_samples") or 1
+    budgets = sorted({s for m in trained for s in curves(m, RADII[0]) if s % every == 0})
     rows = []
     for m in trained:
         c9, c18 = curves(m, "9"), curves(m, "18")
@@ -58,12 +60,18 @@ def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             f"{np.mean(c9[b]):.3f} / {np.mean(c18[b]):.3f}" if b in c9 and b in c18 else "–"
             for b in budgets
         ]
-        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells])
+        end = max(c9, default=None)
+        last = (
+            f"{np.mean(c9[end]):.3f} / {np.mean(c18[end]):.3f} ({end / 1000:.1f} k)"
+            if end is not None and end in c18
+            else "–"
+        )
+        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells, last])
     sc = scan_context(result)
     if sc:
         line = f"{sc.get('9', float('nan')):.3f} / {sc.get('18', float('nan')):.3f}"
-        rows.append([SCAN_CONTEXT, "–", *([line] * len(budgets))])
-    return ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets]], rows
+        rows.append([SCAN_CONTEXT, "–", *([line] * (len(budgets) + 1))])
+    return ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets], "end"], rows
 
 
 def goal_lines(result: dict[str, Any]) -> list[str]:
