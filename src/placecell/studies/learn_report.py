@@ -121,7 +121,7 @@ def render_markdown(result: dict[str, Any]) -> str:
             "",
             *[f"- {line}" for line in goal_lines(result)],
             "",
-            "![Recall@1 against samples seen and training time](learn_curves.png)",
+            "The curves are in `learn_curves.png` beside this file.",
             "",
         ]
     )
