@@ -33,7 +33,7 @@ from typing import Any
 import torch
 
 from placecell.config import Config
-from placecell.models import build_model, count_parameters
+from placecell.models import build_model
 from placecell.models.trained import load_checkpoint, load_state
 from placecell.models.views import make_view
 from placecell.runs import atomic_write_bytes
@@ -43,6 +43,7 @@ from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
 from placecell.training.optim import build_optimizers, build_scheduler
 from placecell.training.progress import VAL_METRIC, Progress, progress_bar, update_best
+from placecell.training.run_book import open_book
 from placecell.training.sampled_head import RowTraining
 from placecell.training.setup import (
     build_objective,
@@ -126,7 +127,7 @@ class Trainer:
         )
         self.book = Logbook(self.run_dir) if dist.is_main else None
         if self.book is not None:
-            self._open_book(ckpt_path, ckpt, len(records), listing)
+            open_book(self, ckpt_path, ckpt, len(records), listing)
 
     def run(self) -> Path:
         """Train until ``train.epochs`` (or ``train.max_steps`` / ``max_minutes``); returns the run
@@ -357,67 +358,6 @@ class Trainer:
             self.rows.restore(path, ckpt)
         rngs = ckpt["rng"]
         ck.restore_rng(rngs[self.dist.rank] if self.dist.rank < len(rngs) else rngs[0])
-
-    def _open_book(
-        self,
-        ckpt_path: Path | None,
-        ckpt: dict[str, Any] | None,
-        n_train: int,
-        listing: dict[str, Any],
-    ) -> None:
-        book, cfg, params = self.book, self.cfg, count_parameters(self.model)
-        if ckpt is not None:
-            book.load_state(ckpt["logbook"])
-            book.write(
-                f"resumed from {ckpt_path} at epoch {self.prog.epoch}, step {self.prog.step}"
-            )
-        book.summary = {
-            "run": self.run_dir.name,
-            "dataset": str(self.dataset.root),
-            "protocol": self.split.description,
-            "train_scans": n_train,
-            "num_classes": self.classes.num_classes,
-            "parameters": params,
-            "epochs": cfg.train.epochs,
-            "steps_per_epoch": self.steps,
-            "batch_size": cfg.train.batch_size,
-            "world_size": self.dist.world_size,
-            "device": str(self.device),
-            "listing_problems": listing,
-            "class_checksum": self.classes.checksum(),
-            "objective": cfg.train.objective,
-            "encoder": cfg.model.encoder,
-            "precision": cfg.train.precision,
-            "optimizer": {
-                "kind": cfg.train.optimizer,
-                "fused": bool(self.optimizer.defaults.get("fused")),
-            },
-            "head": self.rows.summary() if self.rows is not None else {"kind": "full"},
-        }
-        if self.rows is not None:
-            book.write(
-                f"sampled head: {self.rows.head.num_classes:,} classes "
-                f"({cfg.train.extra_classes:,} synthetic distractors), "
-                f"sample rate {cfg.train.sample_rate}, {self.rows.head.num_local:,} rows here"
-            )
-        book.write(
-            f"training {n_train} scans in {self.classes.num_classes} classes, "
-            f"{params:,} parameters "
-            f"({cfg.model.encoder}, {cfg.train.objective}, {cfg.train.precision}), "
-            f"{self.steps} steps/epoch × {cfg.train.epochs} epochs "
-            f"on {self.device} × {self.dist.world_size}"
-        )
-        if "sweeps" in listing:
-            sw = listing["sweeps"]
-            book.write(
-                f"with {sw['drawn']} sweeps ({sw['per_keyframe']} per training keyframe at most; "
-                f"{sw['outside_training_cells']} more lie in cells no training keyframe holds "
-                "and have no class, left out)"
-            )
-        if listing["count"]:
-            book.write(
-                f"{listing['count']} training scans skipped at listing: {listing['by_kind']}"
-            )
 
     def _write(self, message: str) -> None:
         if self.book is not None:
