@@ -30,11 +30,12 @@ import numpy as np
 import torch
 
 from placecell.config import AugmentConfig
+from placecell.config.model import ModelConfig
 from placecell.errors import CheckpointError
 from placecell.evaluation.index import model_checksum
 from placecell.evaluation.retrieval import EmbedSettings
 from placecell.models.trained import load_trained
-from placecell.models.views import ScanView, model_view
+from placecell.models.views import ScanView, make_view, model_view
 from placecell.runs import atomic_write_bytes, atomic_write_text
 
 Format = Literal["onnx", "torchscript"]
@@ -163,12 +164,8 @@ def load_exported(path: Path | str, threads: int | None = None) -> Exported:
             "the exported model is missing or does not match its sidecar's sha256",
             "export the model again with `placecell export`",
         )
-    from placecell.config.model import ModelConfig
-
     augment = AugmentConfig(decimation=int(meta["decimation"]), num_points=meta["num_points"])
     spec = ModelConfig(encoder="range_image") if meta["input"] == "range_image" else None
-    from placecell.models.views import make_view
-
     view = make_view(spec, augment)
     if meta["format"] == "onnx":
         import onnxruntime as ort
