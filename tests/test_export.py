@@ -16,6 +16,7 @@ from placecell.errors import CheckpointError
 from placecell.evaluation.embed import embed_scan
 from placecell.evaluation.retrieval import EmbedSettings
 from placecell.models.trained import load_trained
+from placecell.serve import export
 from placecell.serve.export import export_model, load_exported
 from placecell.training.loop import train
 
@@ -70,6 +71,19 @@ def test_exported_model_gives_the_checkpoints_embeddings(checkpoint, tmp_path, f
     meta = json.loads((tmp_path / f"m.{suffix}.json").read_text())
     assert meta["format"] == fmt and meta["input"] == "points"
     assert meta["input_shape"] == [e.num_points or batch.shape[1], 5]
+    assert meta["centroids"] == trained.model.encoder.centroid_counts  # FPS in the pre-step
+
+
+def test_a_graph_with_fps_inside_gives_the_same_embeddings(checkpoint, tmp_path, monkeypatch):
+    """Exports of the first sidecar version traced FPS into the graph; they still load, and both
+    kinds agree."""
+    rng = np.random.default_rng(4)
+    scan = rng.normal(0, 10, (3000, 5)).astype(np.float32)
+    outside = load_exported(export_model(checkpoint, tmp_path / "out.onnx", "onnx"))
+    monkeypatch.setattr(export, "centroid_counts", lambda model: [])
+    inside = load_exported(export_model(checkpoint, tmp_path / "in.onnx", "onnx"))
+    assert inside.meta["centroids"] == [] and len(outside.meta["centroids"]) > 0
+    assert np.abs(inside.embed_scan(scan, "s") - outside.embed_scan(scan, "s")).max() < 1e-5
 
 
 def test_a_tampered_export_is_refused(checkpoint, tmp_path):

@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from placecell.config import ModelConfig, SetAbstractionConfig
 from placecell.models import LinearHead, NormalizedHead, build_model, count_parameters, sampling
+from placecell.models.pointnet2 import PointNet2Encoder
 from placecell.models.sampling import ball_query, farthest_point_sample, index_points
 
 torch.set_num_threads(1)
@@ -117,6 +118,35 @@ def test_farthest_point_sample_matches_the_textbook_loop_and_restores_threads() 
     for b in range(2):
         assert idx[b].tolist() == fps_reference(xyz[b].numpy(), 40)
     assert len(set(idx[0].tolist())) == 40
+
+
+@pytest.mark.parametrize("counts", [[256, 64], [16]])
+def test_numpy_fps_chain_picks_the_tensor_versions_indices(counts: list[int]) -> None:
+    """The exported graph's pre-step must pick the very centroids the checkpoint picks: every
+    level, float32, on scans of street scale, and with more centroids than points (repeats)."""
+    rng = np.random.default_rng(5)
+    for n in (1638, 700, 300):
+        xyz = torch.from_numpy(rng.normal(0, 25, (3, n, 3)).astype(np.float32))
+        got = sampling.farthest_point_chain(xyz.numpy(), counts)
+        level_xyz = xyz
+        for idx, count in zip(got, counts):
+            want = farthest_point_sample(level_xyz, count)
+            assert idx.dtype == np.int64 and np.array_equal(idx, want.numpy())
+            level_xyz = index_points(level_xyz, want)
+    # more centroids than points: every point once, then repeats of chosen ones (which one
+    # repeats is decided by rounding residues of zero, so it may differ from torch's)
+    few = sampling.farthest_point_chain(rng.normal(0, 25, (1, 10, 3)), [16])[0][0]
+    assert sorted(set(few[:10].tolist())) == list(range(10)) and set(few[10:]) <= set(few[:10])
+
+
+def test_encoder_with_given_centroids_equals_sampling_inside() -> None:
+    enc = PointNet2Encoder(ModelConfig(preset="lite").resolved()).eval()
+    points = torch.randn(2, 900, 5) * 10
+    given = sampling.farthest_point_chain(points[..., :3].numpy(), enc.centroid_counts)
+    with torch.no_grad():
+        inside = enc(points)
+        outside = enc(points, [torch.from_numpy(c) for c in given])
+    assert torch.equal(inside, outside)
 
 
 def test_ball_query_matches_brute_force_in_any_block_size(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -31,7 +31,10 @@ def serve(
     max_body_mb: float = typer.Option(16.0, "--max-body-mb", min=0.001, help="Body limit (413)."),
     max_batch: int = typer.Option(16, "--max-batch", min=1, help="Scans per forward pass."),
     max_wait_ms: float = typer.Option(
-        5.0, "--max-wait-ms", min=0, help="How long a request waits for others to batch with."
+        5.0,
+        "--max-wait-ms",
+        min=0,
+        help="Longest a batch waits for requests still being read (a lone one never waits).",
     ),
     threads: int | None = typer.Option(None, "--threads", min=1, help="Model threads."),
 ) -> None:

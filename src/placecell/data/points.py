@@ -173,8 +173,8 @@ def decode_points(
 
 def _validate(points: np.ndarray, path: Path, min_points: int, drop_nonfinite: bool) -> np.ndarray:
     """The one place that decides whether decoded points are usable."""
-    finite = np.isfinite(points).all(axis=1)
-    if not finite.all():
+    if not np.isfinite(points).all():  # one flat pass; rows only when something is wrong
+        finite = np.isfinite(points).all(axis=1)
         if drop_nonfinite:
             points = points[finite]
         else:

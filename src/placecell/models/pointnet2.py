@@ -71,7 +71,11 @@ class SetAbstraction(nn.Module):
             params.append((w, b))
         return sign, params
 
-    def forward(self, xyz: Tensor, feats: Tensor | None) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, xyz: Tensor, feats: Tensor | None, centroids: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """``centroids`` (B, S): FPS indices computed outside (an exported graph's pre-step);
+        None runs FPS here."""
         b = xyz.shape[0]
         sign, params = self.layer_params()
         weight, bias = params[0]
@@ -80,7 +84,9 @@ class SetAbstraction(nn.Module):
             centres = xyz.new_zeros(b, 1, 3)
             rel, nidx = xyz.unsqueeze(1) / r, None  # (B, 1, N, 3): one ball holding every point
         else:
-            centres = index_points(xyz, farthest_point_sample(xyz, self.cfg.centroids))
+            if centroids is None:
+                centroids = farthest_point_sample(xyz, self.cfg.centroids)
+            centres = index_points(xyz, centroids)
             nidx = ball_query(xyz, centres, r, self.cfg.neighbours)
             rel = (index_points(xyz, nidx) - centres.unsqueeze(2)) / r  # (B, S, K, 3), metres / r
         s, k = rel.shape[1:3]
@@ -141,9 +147,18 @@ class PointNet2Encoder(nn.Module):
         feats = points[..., 3:4] * self.cfg.intensity_scale if self.cfg.use_intensity else None
         return xyz, feats
 
-    def forward(self, points: Tensor) -> Tensor:
+    @property
+    def centroid_counts(self) -> list[int]:
+        """FPS centroids of each level but the group-all one, in order."""
+        return [lv.cfg.centroids for lv in self.levels if not lv.cfg.group_all]
+
+    def forward(self, points: Tensor, centroids: list[Tensor] | None = None) -> Tensor:
+        """``centroids``: each sampling level's FPS indices (B, S_l), as
+        :func:`~placecell.models.sampling.farthest_point_chain` gives them; None samples here."""
         xyz, feats = self.split_input(points)
+        given = list(centroids or [])
         for level in self.levels:
-            xyz, feats = level(xyz, feats)
+            idx = given.pop(0) if given and not level.cfg.group_all else None
+            xyz, feats = level(xyz, feats, idx)
         assert feats is not None  # the config guarantees at least the group-all level
         return self.embedding(self.fc(feats.squeeze(1)))

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -83,6 +84,47 @@ def farthest_point_sample(xyz: Tensor, count: int) -> Tensor:
     return torch.cat(chosen, dim=1).view(b, count)
 
 
+def farthest_point_chain(xyz: np.ndarray, counts: list[int]) -> list[np.ndarray]:
+    """FPS indices (B, S_l) of every sampling level of a PointNet++ encoder, in numpy.
+
+    Level ``l`` samples the centres of level ``l - 1`` (the first samples the points), so the
+    whole chain depends on ``xyz`` (B, N, 3) alone. The steps and the float32 arithmetic are
+    :func:`farthest_point_sample`'s (the same 5-term products, minimum and first argmax), for
+    one scan at a time: on a single scan the tensor version spends its time dispatching four
+    small ops per centroid, which numpy does several times faster. This is the pre-step of an
+    exported graph, whose FPS would otherwise be unrolled into thousands of nodes.
+
+    The two BLAS libraries may round a product differently, so a near-tie could in principle
+    pick another point; on 600 decimated small-world scans both picked the same indices at
+    every level.
+    """
+    out: list[list[np.ndarray]] = [[] for _ in counts]
+    for scan in np.asarray(xyz):
+        x = scan if scan.dtype == np.float64 else scan.astype(np.float32)
+        for level, count in enumerate(counts):
+            idx = _farthest_points(x, count)
+            out[level].append(idx)
+            x = x[idx]
+    return [np.stack(rows) for rows in out]
+
+
+def _farthest_points(x: np.ndarray, count: int) -> np.ndarray:
+    sq = np.square(x).sum(-1, keepdims=True)
+    one = np.ones_like(sq)
+    points = np.concatenate([x, sq, one], -1).T.copy()  # (5, N)
+    probes = np.concatenate([-2 * x, one, sq], -1)  # (N, 5)
+    dist = np.full(len(x), np.inf, dtype=x.dtype)
+    step = np.empty_like(dist)
+    chosen = np.zeros(count, dtype=np.int64)
+    far = 0
+    for i in range(1, count):  # no allocation in the loop: a third of its time was allocation
+        np.dot(probes[far], points, out=step)
+        np.minimum(dist, step, out=dist)
+        far = dist.argmax()
+        chosen[i] = far
+    return chosen
+
+
 @torch.no_grad()
 def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int) -> Tensor:
     """Indices (B, S, k) of the first ``k`` points (in index order) within ``radius`` of each
@@ -107,16 +149,15 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int) -> Tensor:
         xt = x.transpose(1, 2)
         x2 = x.square().sum(-1).unsqueeze(1)  # (B, 1, N)
         order = torch.arange(n, device=x.device, dtype=torch.int32)
-        sentinel = torch.tensor(n, device=x.device, dtype=torch.int32)
         out = torch.empty(b, s, k, dtype=torch.long, device=x.device)
         step = max(1, MAX_BLOCK // max(1, b * n))
         kk = min(k, n)
         for s0 in range(0, s, step):
             cb = c[:, s0 : s0 + step]
             d2 = torch.baddbmm(x2, cb, xt, alpha=-2.0).add_(cb.square().sum(-1, keepdim=True))
-            key = torch.where(d2 <= radius * radius, order, sentinel)
+            key = order + (d2 > radius * radius).to(torch.int32) * n  # outside: N or more
             first = key.topk(kk, dim=-1, largest=False, sorted=True).values
-            first = torch.where(first == n, first[..., :1], first).clamp_(max=n - 1)
+            first = torch.where(first >= n, first[..., :1], first).clamp_(max=n - 1)
             if kk < k:  # fewer points than neighbours asked for: repeat the first
                 first = torch.cat([first, first[..., :1].expand(-1, -1, k - kk)], dim=-1)
             out[:, s0 : s0 + step] = first

@@ -27,6 +27,8 @@ from fastapi.responses import JSONResponse
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from pydantic import BaseModel, Field
+from starlette.datastructures import Headers
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from placecell.data.points import MIN_POINTS, decode_points
 from placecell.errors import ScanError
@@ -127,25 +129,6 @@ def create_app(
         lifespan=lifespan,
     )
 
-    @app.middleware("http")
-    async def guard(request: Request, call_next):
-        t0 = time.perf_counter()
-        route = request.url.path
-        if api_key and route not in OPEN and not _authorised(request, api_key):
-            response: Response = JSONResponse(
-                {"detail": "missing or wrong API key; send it as the X-API-Key header"}, 401
-            )
-        else:
-            size = request.headers.get("content-length")
-            if size is not None and size.isdigit() and int(size) > max_body:
-                response = JSONResponse({"detail": _too_large(int(size), max_body)}, 413)
-            else:
-                response = await call_next(request)
-        if route.startswith("/localize"):
-            requests.labels(route, str(response.status_code)).inc()
-            latency.labels(route).observe(time.perf_counter() - t0)
-        return response
-
     def check_map(name: str | None) -> None:
         if name is not None and name not in localizer.maps:
             raise _bad(404, f"unknown map {name!r}", f"use one of {', '.join(localizer.maps)}")
@@ -187,8 +170,9 @@ def create_app(
     ) -> dict[str, Any]:
         """One scan's bytes in the body → the top-K places and whether it is on the map."""
         check_map(map)
-        body = await _read(request, max_body)
-        inputs = await run_in_threadpool(prepare, body, format, token, "the request body")
+        with batcher.arriving():
+            body = await _read(request, max_body)
+            inputs = await run_in_threadpool(prepare, body, format, token, "the request body")
         return (await answer(inputs, k, map))[0]
 
     @app.post("/localize/batch", response_model=BatchAnswer)
@@ -208,7 +192,8 @@ def create_app(
                 parts.append(prepare(data, scan.format, scan.token, f"scans[{i}]"))
             return np.concatenate(parts)
 
-        inputs = await run_in_threadpool(decode_all)
+        with batcher.arriving():
+            inputs = await run_in_threadpool(decode_all)
         return {"answers": await answer(inputs, req.k, req.map)}
 
     @app.get("/health")
@@ -229,12 +214,50 @@ def create_app(
     async def metrics() -> Response:
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
+    app.add_middleware(_Guard, api_key=api_key, max_body=max_body, metrics=(requests, latency))
     return app
 
 
-def _authorised(request: Request, key: str) -> bool:
-    given = request.headers.get("x-api-key") or ""
-    auth = request.headers.get("authorization") or ""
+class _Guard:
+    """The API key, the body limit and the request metrics, as plain ASGI middleware
+    (Starlette's ``BaseHTTPMiddleware`` re-wraps every chunk of a streamed 0.7 MB scan)."""
+
+    def __init__(
+        self, app: ASGIApp, api_key: str | None, max_body: int, metrics: tuple[Any, Any]
+    ) -> None:
+        self.app, self.api_key, self.max_body = app, api_key, max_body
+        self.requests, self.latency = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        t0 = time.perf_counter()
+        route = scope["path"]
+        headers = Headers(scope=scope)
+        status = [500]
+
+        async def send_seen(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                status[0] = message["status"]
+            await send(message)
+
+        size = headers.get("content-length")
+        handler: ASGIApp = self.app
+        if self.api_key and route not in OPEN and not _authorised(headers, self.api_key):
+            handler = JSONResponse(
+                {"detail": "missing or wrong API key; send it as the X-API-Key header"}, 401
+            )
+        elif size is not None and size.isdigit() and int(size) > self.max_body:
+            handler = JSONResponse({"detail": _too_large(int(size), self.max_body)}, 413)
+        await handler(scope, receive, send_seen)
+        if route.startswith("/localize"):
+            self.requests.labels(route, str(status[0])).inc()
+            self.latency.labels(route).observe(time.perf_counter() - t0)
+
+
+def _authorised(headers: Headers, key: str) -> bool:
+    given = headers.get("x-api-key") or ""
+    auth = headers.get("authorization") or ""
     if not given and auth.lower().startswith("bearer "):
         given = auth[7:]
     return hmac.compare_digest(given.encode(), key.encode())

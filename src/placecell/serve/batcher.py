@@ -1,17 +1,21 @@
 """Micro-batching: concurrent requests share one forward pass, with a bounded wait.
 
 Each request puts its prepared scans on a queue and awaits its future. One worker task takes the
-first waiting request, then keeps taking more until the batch holds ``max_batch`` scans or
-``max_wait_ms`` have passed since the first, runs the model once on all of them in a worker
-thread (the event loop keeps accepting requests), and hands every request its own rows.
+first waiting request and every request already queued behind it, up to ``max_batch`` scans.
+It waits for more, at most ``max_wait_ms`` after the first, only while requests are on their way
+(announced with :meth:`MicroBatcher.arriving`, still reading or decoding their scans), so a lone
+request never waits. Then it runs the model once on the batch in a worker thread (the event loop
+keeps accepting requests) and hands every request its own rows. Requests that come while the
+model runs form the next batch.
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +44,16 @@ class MicroBatcher:
         self.queue: asyncio.Queue[_Job] = asyncio.Queue()
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="placecell-model")
         self.task: asyncio.Task | None = None
+        self.on_the_way = 0
+
+    @contextmanager
+    def arriving(self) -> Iterator[None]:
+        """Around a request's reading and decoding: the worker may wait for it to join."""
+        self.on_the_way += 1
+        try:
+            yield
+        finally:
+            self.on_the_way -= 1
 
     def start(self) -> None:
         self.task = asyncio.get_running_loop().create_task(self._run())
@@ -61,13 +75,16 @@ class MicroBatcher:
             jobs = [await self.queue.get()]
             size, deadline = len(jobs[0].inputs), time.monotonic() + self.max_wait
             while size < self.max_batch:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                try:
-                    job = await asyncio.wait_for(self.queue.get(), left)
-                except TimeoutError:
-                    break
+                if self.queue.empty():
+                    left = deadline - time.monotonic()
+                    if self.on_the_way == 0 or left <= 0:
+                        break
+                    try:
+                        job = await asyncio.wait_for(self.queue.get(), left)
+                    except TimeoutError:
+                        break
+                else:
+                    job = self.queue.get_nowait()
                 jobs.append(job)
                 size += len(job.inputs)
             batch = np.concatenate([j.inputs for j in jobs])

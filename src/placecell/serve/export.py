@@ -4,12 +4,18 @@ its input must be.
 The exported graph takes what the model takes after the data pipeline's evaluation view
 (:mod:`placecell.models.views`): for PointNet++ the decimated point set (B, N, 5) float32, for the
 range-image encoder the image (B, 1, H, W). It returns the embedding (B, D), L2-normalised when
-the model normalises. The view itself (seeded decimation, fixed size, projection) stays a small
-numpy pre-step (:meth:`Exported.prepare`), so FPS and ball query run inside the graph as the
-fixed-size tensor ops they already are (one iteration per centroid, unrolled by the tracer).
+the model normalises. Two small numpy pre-steps stay outside the graph:
 
-Files: ``M`` (``.onnx`` or ``.ts``) and ``M.json``: format, input shape, decimation, eval seed,
-embedding size, the checkpoint's model checksum and the sha256 of ``M``, checked on load.
+* the view (seeded decimation, fixed size, projection): :meth:`Exported.prepare`, per scan;
+* PointNet++'s farthest-point sampling: :meth:`Exported.embed` computes every level's indices
+  with :func:`~placecell.models.sampling.farthest_point_chain` and feeds them to the graph as
+  ``centroids0``, ``centroids1``, ... (B, S_l) int64. Traced, FPS unrolls into five nodes per
+  centroid, about 1,600 for the lite model, and took two thirds of the graph's time; in numpy
+  it costs about 3 ms per scan. Ball query, the shared MLPs and pooling stay in the graph.
+
+Files: ``M`` (``.onnx`` or ``.ts``) and ``M.json``: format, input shape, the FPS centroid
+counts, decimation, eval seed, embedding size, the checkpoint's model checksum and the sha256 of
+``M``, checked on load. Version-1 files (FPS inside the graph) still load.
 
 Example::
 
@@ -34,27 +40,34 @@ from placecell.config.model import ModelConfig
 from placecell.errors import CheckpointError
 from placecell.evaluation.index import model_checksum
 from placecell.evaluation.retrieval import EmbedSettings
+from placecell.models.sampling import farthest_point_chain
 from placecell.models.trained import load_trained
 from placecell.models.views import ScanView, make_view, model_view
 from placecell.runs import atomic_write_bytes, atomic_write_text
 
 Format = Literal["onnx", "torchscript"]
 FORMATS: tuple[str, ...] = ("onnx", "torchscript")
-SIDECAR_VERSION = 1
+SIDECAR_VERSION = 2
 OPSET = 17
 
 
 class _Embedding(torch.nn.Module):
-    """The place model's ``embed`` as ``forward``: the decoder is not part of the graph."""
+    """The place model's ``embed`` as ``forward``: the decoder is not part of the graph, and
+    PointNet++ takes its FPS indices as inputs."""
 
     def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
         self.encoder = model.encoder
         self.normalize = bool(model.normalize)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        emb = self.encoder(x)
+    def forward(self, x: torch.Tensor, *centroids: torch.Tensor) -> torch.Tensor:
+        emb = self.encoder(x, list(centroids)) if centroids else self.encoder(x)
         return torch.nn.functional.normalize(emb, dim=-1) if self.normalize else emb
+
+
+def centroid_counts(model: torch.nn.Module) -> list[int]:
+    """The FPS centroids per level the pre-step computes ([] for encoders that sample none)."""
+    return list(getattr(model.encoder, "centroid_counts", []))
 
 
 def sha256(path: Path) -> str:
@@ -83,22 +96,25 @@ def export_model(
     example_scan = np.random.default_rng(0).normal(0, 20, (40_000, 5)).astype(np.float32)
     one = view.eval(example_scan, "export", e.seed)
     example = torch.from_numpy(np.stack([one] * batch))
+    counts = centroid_counts(model)
+    inputs = (example, *(torch.from_numpy(c) for c in _centroids(example.numpy(), counts)))
+    names = ["points", *(f"centroids{i}" for i in range(len(counts)))]
     net = _Embedding(model).eval()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
     with torch.inference_mode(False), torch.no_grad():
         if fmt == "torchscript":
-            traced = torch.jit.trace(net, example, check_trace=False)
+            traced = torch.jit.trace(net, inputs, check_trace=False)
             traced.save(str(tmp))
         else:
             torch.onnx.export(
                 net,
-                (example,),
+                inputs,
                 str(tmp),
-                input_names=["points"],
+                input_names=names,
                 output_names=["embedding"],
-                dynamic_axes={"points": {0: "batch"}, "embedding": {0: "batch"}},
+                dynamic_axes={n: {0: "batch"} for n in [*names, "embedding"]},
                 opset_version=OPSET,
                 dynamo=False,
             )
@@ -109,6 +125,7 @@ def export_model(
         "format": fmt,
         "input": "range_image" if one.ndim == 3 else "points",
         "input_shape": list(one.shape),
+        "centroids": counts,
         "decimation": e.decimation,
         "num_points": e.num_points,
         "eval_seed": e.seed,
@@ -140,7 +157,9 @@ class Exported:
         return self.view.eval(points, token, int(self.meta["eval_seed"]))
 
     def embed(self, batch: np.ndarray) -> np.ndarray:
-        return np.asarray(self.run(np.ascontiguousarray(batch, dtype=np.float32)))
+        """Prepared inputs (B, ...) → embeddings (B, D), FPS computed first where needed."""
+        x = np.ascontiguousarray(batch, dtype=np.float32)
+        return np.asarray(self.run(x, *_centroids(x, self.meta.get("centroids", []))))
 
     def embed_scan(self, points: np.ndarray, token: str) -> np.ndarray:
         return self.embed(self.prepare(points, token)[None])
@@ -175,13 +194,19 @@ def load_exported(path: Path | str, threads: int | None = None) -> Exported:
             options.intra_op_num_threads = threads
         session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
-        def run(x: np.ndarray) -> np.ndarray:
-            return session.run(None, {"points": x})[0]
+        names = [i.name for i in session.get_inputs()]
+
+        def run(*arrays: np.ndarray) -> np.ndarray:
+            return session.run(None, dict(zip(names, arrays)))[0]
     else:
         module = torch.jit.load(str(path), map_location="cpu").eval()
 
-        def run(x: np.ndarray) -> np.ndarray:
+        def run(*arrays: np.ndarray) -> np.ndarray:
             with torch.inference_mode():
-                return module(torch.from_numpy(x)).numpy()
+                return module(*(torch.from_numpy(a) for a in arrays)).numpy()
 
     return Exported(path, meta, run, view)
+
+
+def _centroids(points: np.ndarray, counts: list[int]) -> list[np.ndarray]:
+    return farthest_point_chain(points[..., :3], counts) if counts else []
