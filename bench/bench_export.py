@@ -91,7 +91,9 @@ def main() -> None:
             "|---|---|---|---|",
             *[f"| {' | '.join(r)} |" for r in rows],
             "",
-            f"The pre-step (seeded decimation of a 34k-point scan) takes {prep_ms:.2f} ms more.",
+            "The exported models' times include their FPS pre-step (numpy, outside the graph); "
+            f"the view (seeded decimation of a 34k-point scan) takes {prep_ms:.2f} ms more "
+            "for every model.",
             "",
         ]
         atomic_write_text(args.markdown, "\n".join(lines))
