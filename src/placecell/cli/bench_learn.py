@@ -38,7 +38,7 @@ def learn(
     recipes: str = typer.Option(
         "paper,sweeps,levels,soft,head,best",
         "--recipes",
-        help="Recipes, comma-separated: paper, sweeps, levels, soft, head, best.",
+        help="Recipes, comma-separated: paper, sweeps, levels, soft, head, head-levels, best.",
     ),
     encoders: str = typer.Option(
         "pointnet2,range_image", "--encoders", help="Encoders, comma-separated."

@@ -7,6 +7,8 @@ their combination, as config overrides on one base config.
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
 * ``head`` — the decoders on their own SGD with momentum at lr 1.0 and weight decay 5e-4, as
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
+* ``head-levels`` — the two that need no sweeps and helped most alone, together: for data
+  without sweeps (KITTI, Oxford, a folder of scans, a world simulated without them);
 * ``best`` — all of them.
 
 Only ``sweeps`` changes what contrastive training sees; the others change the class head, which
@@ -30,6 +32,7 @@ RECIPES: dict[str, list[str]] = {
     "levels": LEVELS,
     "soft": SOFT,
     "head": HEAD,
+    "head-levels": HEAD + LEVELS,
     "best": SWEEPS + LEVELS + SOFT + HEAD,
 }
 FOR_CONTRASTIVE = ("paper", "sweeps")
