@@ -34,6 +34,11 @@ def test_plan_gives_contrastive_only_the_recipes_that_change_it():
     best = load_config("lite", recipe_overrides("best"))
     assert best.data.train_sweeps == 4 and len(best.loss.levels) == 2
     assert best.loss.targets == "soft" and best.train.head_optimizer == "sgd"
+    for preset in ("lite", "demo", "paper"):  # the paper recipe, whatever a preset's defaults
+        paper = load_config(preset, recipe_overrides("paper"))
+        assert paper.train.head_optimizer == "same" and paper.train.head_lr is None
+        assert paper.loss.levels == [] and paper.loss.targets == "mask"
+        assert paper.data.train_sweeps == 0
 
 
 def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):

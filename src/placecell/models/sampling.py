@@ -133,9 +133,11 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int) -> Tensor:
     Steps, in blocks of centres so memory stays under :data:`MAX_BLOCK` distances:
 
     1. ``D_sj = |c_s|² + |x_j|² - 2 c_s·x_j``  (one batched matmul);
-    2. key ``j`` where ``D_sj <= r²``, else ``N``;
-    3. the ``k`` smallest keys are the first ``k`` points inside the ball; slots left at ``N``
-       (fewer than ``k`` inside) repeat the first one, as in the original CUDA kernel.
+    2. key ``j`` where ``D_sj <= r²``, else ``N + j`` (arithmetic, not a select: exported
+       graphs run it several times faster);
+    3. the ``k`` smallest keys are the first ``k`` points inside the ball; slots left at
+       ``N`` or more (fewer than ``k`` inside) repeat the first one, as in the original CUDA
+       kernel.
 
     Every centre must be one of the points (FPS centres are), so each ball holds at least itself;
     only radii below float32 resolution (about 1 mm at 70 m) could miss it, and then the last

@@ -1,7 +1,8 @@
 """Training recipes of the learning study: the paper's, each sample-efficiency change alone, and
 their combination, as config overrides on one base config.
 
-* ``paper`` — the config as it is (the paper's recipe on the preset's encoder);
+* ``paper`` — the paper's recipe on the preset's encoder: every change below undone, whatever
+  the preset's defaults (``PAPER``), so the study means the same when the defaults move;
 * ``sweeps`` — also the 20 Hz sweeps before each training keyframe (``data.train_sweeps``);
 * ``levels`` — 4 m and 16 m cells beside the 1 m ones (``loss.levels``);
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
@@ -22,18 +23,26 @@ import math
 from placecell.config import Config
 from placecell.errors import ConfigError
 
+PAPER = [
+    "data.train_sweeps=0",
+    "loss.levels=[]",
+    "loss.targets=mask",
+    "train.head_optimizer=same",
+    "train.head_lr=null",
+    "train.head_weight_decay=null",
+]
 SWEEPS = ["data.train_sweeps=4"]
 LEVELS = ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"]
 SOFT = ["loss.targets=soft", "loss.sigma=1.0"]
 HEAD = ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"]
 RECIPES: dict[str, list[str]] = {
-    "paper": [],
-    "sweeps": SWEEPS,
-    "levels": LEVELS,
-    "soft": SOFT,
-    "head": HEAD,
-    "head-levels": HEAD + LEVELS,
-    "best": SWEEPS + LEVELS + SOFT + HEAD,
+    "paper": PAPER,
+    "sweeps": PAPER + SWEEPS,
+    "levels": PAPER + LEVELS,
+    "soft": PAPER + SOFT,
+    "head": PAPER + HEAD,
+    "head-levels": PAPER + HEAD + LEVELS,
+    "best": PAPER + SWEEPS + LEVELS + SOFT + HEAD,
 }
 FOR_CONTRASTIVE = ("paper", "sweeps")
 
