@@ -35,7 +35,7 @@ def test_presets_and_help_work_outside_the_repository(tmp_path: Path) -> None:
     here = outside_repo(tmp_path)
     listing = placecell("configs", cwd=here)
     assert listing.returncode == 0, listing.stderr
-    for name in ("paper", "lite", "demo", "oxford", "lite-contrastive", "lite-range-image"):
+    for name in ("paper", "paper-exact", "lite", "demo", "oxford", "lite-contrastive"):
         assert name in listing.stdout
     dumped = placecell("dump-config", "--config", "lite", "train.epochs=3", cwd=here)
     assert dumped.returncode == 0, dumped.stderr

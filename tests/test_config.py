@@ -103,6 +103,20 @@ def test_shipped_presets_load(name: str) -> None:
         assert cfg.model.preset == "lite" and cfg.train.device == "cpu"
 
 
+def test_paper_exact_is_the_paper_preset_without_the_learning_changes() -> None:
+    """``paper-exact`` keeps the paper's recipe; ``paper`` differs from it only by the changes
+    of the learning study (the decoders' own SGD, coarse levels), never in data or model."""
+    exact, paper = load_config("paper-exact"), load_config("paper")
+    assert exact.train.head_optimizer == "same" and exact.train.head_lr is None
+    assert exact.loss.levels == [] and exact.loss.targets == "mask"
+    assert exact.data == paper.data and exact.model == paper.model
+    assert exact.augment == paper.augment and exact.eval == paper.eval
+    learning = {"head_optimizer", "head_lr", "head_weight_decay"}
+    a, b = exact.train.model_dump(), paper.train.model_dump()
+    assert {k for k in a if a[k] != b[k]} <= learning
+    assert exact.loss.model_copy(update={"levels": paper.loss.levels}) == paper.loss
+
+
 def test_dump_config_cli_prints_resolved_yaml_and_refuses_typos() -> None:
     from placecell.cli import app
 

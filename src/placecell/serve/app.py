@@ -249,10 +249,12 @@ class _Guard:
             )
         elif size is not None and size.isdigit() and int(size) > self.max_body:
             handler = JSONResponse({"detail": _too_large(int(size), self.max_body)}, 413)
-        await handler(scope, receive, send_seen)
-        if route.startswith("/localize"):
-            self.requests.labels(route, str(status[0])).inc()
-            self.latency.labels(route).observe(time.perf_counter() - t0)
+        try:
+            await handler(scope, receive, send_seen)
+        finally:  # a failure inside still counts, as the 500 it becomes
+            if route.startswith("/localize"):
+                self.requests.labels(route, str(status[0])).inc()
+                self.latency.labels(route).observe(time.perf_counter() - t0)
 
 
 def _authorised(headers: Headers, key: str) -> bool:
