@@ -100,3 +100,34 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     md = (out / "learn.md").read_text()
     assert "scan-context" in md and "Command: `" in md and "Machine: " in md
     assert (out / "learn_curves.png").stat().st_size > 10_000
+
+
+def test_pooled_recall_weights_each_map_by_its_queries():
+    from placecell.studies.learn_report import paper_lines, pooled_end
+
+    def run(seed, a, b):
+        return {
+            "seed": seed,
+            "n_queries": {"big": 9, "tiny": 1, "mean": 10},
+            "curve": [
+                {"maps": {"big": {"9": 0.0}, "tiny": {"9": 0.0}}},
+                {"maps": {"big": {"9": a}, "tiny": {"9": b}}},
+            ],
+        }
+
+    assert pooled_end(run(0, 1.0, 0.0), "9") == pytest.approx(0.9)  # the mean over maps: 0.5
+    assert pooled_end({"curve": []}, "9") is None
+    method = {"encoder": "e", "objective": "classification"}
+    result = {
+        "methods": [
+            {
+                **method,
+                "method": "e-classification-paper",
+                "runs": [run(0, 0.5, 1), run(1, 0.5, 1)],
+            },
+            {**method, "method": "e-classification-head", "runs": [run(0, 0.9, 0), run(1, 0.1, 0)]},
+        ]
+    }
+    assert paper_lines(result) == [
+        "e-classification-head ahead of the paper recipe over all queries: 1 of 2 seeds at 9 m"
+    ]

@@ -40,6 +40,28 @@ def seconds_curve(method: dict[str, Any], radius: str) -> list[tuple[float, floa
     return [(p["train_seconds"], p[RECALL_1][radius]) for p in runs[0]["curve"]] if runs else []
 
 
+def pooled_end(run: dict[str, Any], radius: str) -> float | None:
+    """Recall@1 at ``radius`` over all validation queries (not a mean over maps) at the end of a
+    run: each map's recall weighted by its queries. A map of three queries moves the mean over
+    maps by a twelfth per query, so recipes are also compared on this steadier number."""
+    curve, counts = run.get("curve") or [], run.get("n_queries") or {}
+    maps = curve[-1].get("maps", {}) if curve else {}
+    weights = {m: counts[m] for m in maps if m in counts and radius in maps[m]}
+    if not weights or not sum(weights.values()):
+        return None
+    return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
+
+
+def _pooled(method: dict[str, Any], radius: str) -> dict[int, float]:
+    """Seed → :func:`pooled_end` of that seed's run."""
+    out = {}
+    for run in method["runs"]:
+        value = pooled_end(run, radius)
+        if value is not None and run.get("seed") is not None:
+            out[int(run["seed"])] = value
+    return out
+
+
 def scan_context(result: dict[str, Any]) -> dict[str, float]:
     for m in result["methods"]:
         if m["method"] == SCAN_CONTEXT and m["status"] == "done":
@@ -66,12 +88,39 @@ def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
             if end is not None and end in c18
             else "–"
         )
-        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells, last])
+        p9, p18 = _pooled(m, "9"), _pooled(m, "18")
+        pooled = (
+            f"{np.mean(list(p9.values())):.3f} / {np.mean(list(p18.values())):.3f}"
+            if p9 and p18
+            else "–"
+        )
+        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells, last, pooled])
     sc = scan_context(result)
     if sc:
         line = f"{sc.get('9', float('nan')):.3f} / {sc.get('18', float('nan')):.3f}"
-        rows.append([SCAN_CONTEXT, "–", *([line] * (len(budgets) + 1))])
-    return ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets], "end"], rows
+        rows.append([SCAN_CONTEXT, "–", *([line] * (len(budgets) + 1)), "–"])
+    columns = ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets], "end"]
+    return [*columns, "end, all queries"], rows
+
+
+def paper_lines(result: dict[str, Any]) -> list[str]:
+    """Each classification recipe against the paper's on the same seeds, over all queries."""
+    by = {m["method"]: m for m in result["methods"] if m["method"] != SCAN_CONTEXT}
+    lines = []
+    for name, m in by.items():
+        paper = by.get(f"{m['encoder']}-{m['objective']}-paper")
+        if paper is None or paper is m or m["objective"] != "classification":
+            continue
+        parts = []
+        for r in RADII:
+            mine, theirs = _pooled(m, r), _pooled(paper, r)
+            common = sorted(set(mine) & set(theirs))
+            if common:
+                ahead = sum(mine[s] > theirs[s] for s in common)
+                parts.append(f"{ahead} of {len(common)} seeds at {r} m")
+        if parts:
+            lines.append(f"{name} ahead of the paper recipe over all queries: {', '.join(parts)}")
+    return lines
 
 
 def goal_lines(result: dict[str, Any]) -> list[str]:
@@ -115,11 +164,13 @@ def render_markdown(result: dict[str, Any]) -> str:
             "",
             "Validation queries, Recall@1 at 9 m / 18 m, mean over maps (and over seeds), at each "
             "snapshot. One cosine schedule per run spans the largest budget, so the smaller "
-            "budgets are snapshots on the way, not runs scheduled for them.",
+            "budgets are snapshots on the way, not runs scheduled for them. The last column is "
+            "the end of each run over all validation queries at once (each map weighted by its "
+            "queries), the mean over seeds.",
             "",
             *table,
             "",
-            *[f"- {line}" for line in goal_lines(result)],
+            *[f"- {line}" for line in goal_lines(result) + paper_lines(result)],
             "",
             "The curves are in `learn_curves.png` beside this file.",
             "",
