@@ -90,7 +90,15 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     metrics = json.loads((best_run / "metrics.json").read_text())
     assert metrics["listing_problems"]["sweeps"]["drawn"] > 0
     columns, rows = learn_table(result)
-    assert columns == ["method", "seeds", "0.016 k", "0.032 k", "0.048 k", "end"]
+    assert columns == [
+        "method",
+        "seeds",
+        "0.016 k",
+        "0.032 k",
+        "0.048 k",
+        "end",
+        "end, all queries",
+    ]
     paper = next(r for r in rows if r[0] == "pointnet2-classification-paper")
     c9, c18 = (
         curves(methods["pointnet2-classification-paper"], "9"),
@@ -131,3 +139,12 @@ def test_pooled_recall_weights_each_map_by_its_queries():
     assert paper_lines(result) == [
         "e-classification-head ahead of the paper recipe over all queries: 1 of 2 seeds at 9 m"
     ]
+
+
+def test_snapshots_are_keyed_by_the_budget_they_stand_for():
+    from placecell.studies.learn_report import curves
+
+    points = [{"samples": s, "recall@1": {"9": 0.1}} for s in (1984, 3968, 3990)]
+    method = {"runs": [{"curve": points}]}
+    assert list(curves(method, "9", every=2000)) == [2000, 3990, 4000]  # the last one: the end
+    assert list(curves(method, "9")) == [1984, 3968, 3990]

@@ -23,15 +23,28 @@ from placecell.studies.recipes import RECIPES, SWEEPS
 RADII = ("9", "18")
 
 
-def curves(method: dict[str, Any], radius: str) -> dict[int, list[float]]:
-    """Samples seen → that snapshot's Recall@1 at ``radius`` for every seed that reached it."""
+def curves(method: dict[str, Any], radius: str, every: int | None = None) -> dict[int, list[float]]:
+    """Samples seen → that snapshot's Recall@1 at ``radius`` for every seed that reached it.
+
+    With ``every``, snapshots are keyed by the budget they stand for: the nearest multiple of
+    ``every`` within 5 % of it (a snapshot every 2,000 samples lands on 1,984 with batches of
+    32). The end of a run's schedule, its last point, keeps its own count."""
     out: dict[int, list[float]] = {}
     for run in method["runs"]:
-        for point in run.get("curve") or []:
+        points = run.get("curve") or []
+        for i, point in enumerate(points):
             value = point[RECALL_1].get(radius)
             if value is not None and point.get("samples"):
-                out.setdefault(int(point["samples"]), []).append(float(value))
+                step = every if i < len(points) - 1 else None
+                out.setdefault(_budget(int(point["samples"]), step), []).append(float(value))
     return dict(sorted(out.items()))
+
+
+def _budget(samples: int, every: int | None) -> int:
+    if not every:
+        return samples
+    nearest = round(samples / every) * every
+    return nearest if nearest and abs(samples - nearest) <= 0.05 * every else samples
 
 
 def seconds_curve(method: dict[str, Any], radius: str) -> list[tuple[float, float]]:
@@ -74,14 +87,15 @@ def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     and at the end of its schedule (whose sample count depends on its training set)."""
     trained = [m for m in result["methods"] if m["method"] != SCAN_CONTEXT]
     every = result.get("snapshot_samples") or 1
-    budgets = sorted({s for m in trained for s in curves(m, RADII[0]) if s % every == 0})
+    budgets = sorted({s for m in trained for s in curves(m, RADII[0], every) if s % every == 0})
     rows = []
     for m in trained:
-        c9, c18 = curves(m, "9"), curves(m, "18")
+        c9, c18 = curves(m, "9", every), curves(m, "18", every)
         cells = [
             f"{np.mean(c9[b]):.3f} / {np.mean(c18[b]):.3f}" if b in c9 and b in c18 else "–"
             for b in budgets
         ]
+        c9, c18 = curves(m, "9"), curves(m, "18")  # the end: its own sample count
         end = max(c9, default=None)
         last = (
             f"{np.mean(c9[end]):.3f} / {np.mean(c18[end]):.3f} ({end / 1000:.1f} k)"
@@ -138,7 +152,8 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
         if twin is None:
             continue
         for r in RADII:
-            mine, theirs = curves(m, r), curves(twin, r)
+            every = result.get("snapshot_samples")
+            mine, theirs = curves(m, r, every), curves(twin, r, every)
             common = [b for b in mine if b in theirs]
             if not common:
                 continue
