@@ -141,6 +141,7 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
     """Classification against contrastive on the same data (with sweeps: the contrastive
     ``sweeps`` run) at every common budget, per encoder and recipe."""
     by = {m["method"]: m for m in result["methods"] if m["method"] != SCAN_CONTEXT}
+    every = result.get("snapshot_samples")
     lines = []
     for name, m in by.items():
         if m["objective"] != "classification":
@@ -152,7 +153,6 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
         if twin is None:
             continue
         for r in RADII:
-            every = result.get("snapshot_samples")
             mine, theirs = curves(m, r, every), curves(twin, r, every)
             common = [b for b in mine if b in theirs]
             if not common:
