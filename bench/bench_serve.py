@@ -6,7 +6,7 @@ memory, at several concurrencies, against a real ``placecell serve`` process.
         [--soak 10000] [--markdown docs/results/serve-small/serve.md]
 
 The server listens on a free 127.0.0.1 port; requests are the ``.pcd.bin`` files of ``--scans``
-in turn, sent by an httpx async client with that many requests in flight, bounded by
+in turn, over as many keep-alive connections as the concurrency (an ``http.client`` thread each), bounded by
 ``--requests`` per level and ``--max-seconds`` overall. ``--soak`` more requests (concurrency 8)
 measure the server's RSS growth. Prints one JSON object and a table.
 """
@@ -14,11 +14,12 @@ measure the server's RSS growth. Prints one JSON object and a table.
 from __future__ import annotations
 
 import argparse
-import asyncio
+import http.client
 import json
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,24 +38,39 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-async def load(url: str, bodies: list[bytes], n: int, concurrency: int, deadline: float) -> dict:
-    latencies, errors, sent = [], 0, 0
-    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60) as client:
+def load(host: str, port: int, bodies: list[bytes], n: int, concurrency: int, deadline: float):
+    """``n`` requests over ``concurrency`` keep-alive connections, one client thread each
+    (``http.client``: an httpx async client cost about 3 ms a request on the same 2 cores)."""
+    latencies: list[float] = []
+    errors, sent = 0, 0
+    lock = threading.Lock()
 
-        async def worker(w: int) -> None:
-            nonlocal errors, sent
-            while sent < n and time.monotonic() < deadline:
-                i = sent
-                sent += 1
+    def worker() -> None:
+        nonlocal errors, sent
+        conn = http.client.HTTPConnection(host, port, timeout=60)
+        try:
+            while time.monotonic() < deadline:
+                with lock:
+                    if sent >= n:
+                        return
+                    i, sent = sent, sent + 1
                 t0 = time.perf_counter()
-                res = await client.post("/localize?k=5", content=bodies[i % len(bodies)])
-                latencies.append((time.perf_counter() - t0) * 1e3)
-                errors += res.status_code != 200
+                conn.request("POST", "/localize?k=5", body=bodies[i % len(bodies)])
+                res = conn.getresponse()
+                res.read()
+                with lock:
+                    latencies.append((time.perf_counter() - t0) * 1e3)
+                    errors += res.status != 200
+        finally:
+            conn.close()
 
-        t0 = time.perf_counter()
-        await asyncio.gather(*(worker(w) for w in range(concurrency)))
-        wall = time.perf_counter() - t0
+    threads = [threading.Thread(target=worker) for _ in range(concurrency)]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
     lat = np.array(latencies)
     return {
         "concurrency": concurrency,
@@ -103,7 +119,8 @@ def main() -> None:
         str(args.threads),
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
+    host = "127.0.0.1"
+    url = f"http://{host}:{port}"
     deadline = time.monotonic() + args.max_seconds
     try:
         while True:
@@ -114,13 +131,13 @@ def main() -> None:
                 if proc.poll() is not None or time.monotonic() > deadline:
                     sys.exit("the server did not start")
                 time.sleep(0.2)
-        asyncio.run(load(url, bodies, 20, 1, deadline))  # warm-up
+        load(host, port, bodies, 20, 1, deadline)  # warm-up
         levels = [int(c) for c in args.concurrency.split(",")]
-        rows = [asyncio.run(load(url, bodies, args.requests, c, deadline)) for c in levels]
+        rows = [load(host, port, bodies, args.requests, c, deadline) for c in levels]
         soak = None
         if args.soak:
             before = rss_mb(proc.pid)
-            run = asyncio.run(load(url, bodies, args.soak, 8, deadline))
+            run = load(host, port, bodies, args.soak, 8, deadline)
             after = rss_mb(proc.pid)
             soak = {
                 **run,

@@ -18,6 +18,7 @@ from placecell.evaluation.retrieval import EmbedSettings
 from placecell.models.trained import load_trained
 from placecell.serve import export
 from placecell.serve.export import export_model, load_exported
+from placecell.serve.localizer import torch_embedder
 from placecell.training.loop import train
 
 
@@ -107,3 +108,17 @@ def test_a_tampered_export_is_refused(checkpoint, tmp_path):
         ],
     )
     assert res.exit_code != 0 and "onnx, torchscript" in res.output
+
+
+def test_the_torch_service_embeds_as_evaluation_does(checkpoint):
+    """The ``--checkpoint`` service runs FPS in numpy on CPU; the embeddings are evaluation's."""
+    embedder = torch_embedder(checkpoint)
+    trained = load_trained(checkpoint)
+    e = EmbedSettings.from_config(trained.config)
+    scans = [np.random.default_rng(i).normal(0, 10, (2500, 5)).astype(np.float32) for i in (5, 6)]
+    batch = np.stack([embedder.prepare(s, f"s{i}") for i, s in enumerate(scans)])
+    for i, (s, got) in enumerate(zip(scans, embedder.embed(batch))):
+        ref = embed_scan(
+            trained.model, s, f"s{i}", decimation=e.decimation, seed=e.seed, num_points=e.num_points
+        )
+        assert np.abs(got - ref[0]).max() < 1e-5

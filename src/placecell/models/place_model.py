@@ -34,10 +34,11 @@ class PlaceModel(nn.Module):
     def embedding_dim(self) -> int:
         return int(self.encoder.out_dim)
 
-    def embed(self, inputs: Tensor) -> Tensor:
+    def embed(self, inputs: Tensor, centroids: list[Tensor] | None = None) -> Tensor:
         """Embeddings (B, D) of scans (points (B, N, C) or range images (B, 1, H, W));
-        unit length when ``normalize``."""
-        emb = self.encoder(inputs)
+        unit length when ``normalize``. ``centroids``: PointNet++'s FPS indices per level,
+        computed outside (a single scan's FPS is faster in numpy than in torch)."""
+        emb = self.encoder(inputs, centroids) if centroids else self.encoder(inputs)
         return F.normalize(emb, dim=-1) if self.normalize else emb
 
     def forward(self, inputs: Tensor) -> tuple[Tensor, Tensor | None]:

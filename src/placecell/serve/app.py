@@ -167,16 +167,18 @@ def create_app(
         map: str | None = Query(None, description="search this map only"),  # noqa: A002
         format: ScanFormat = Query("bin", description="the body's scan format"),  # noqa: A002
         token: str = Query("scan", description="seeds the decimation"),
-    ) -> dict[str, Any]:
+    ) -> Response:
         """One scan's bytes in the body → the top-K places and whether it is on the map."""
         check_map(map)
         with batcher.arriving():
             body = await _read(request, max_body)
-            inputs = await run_in_threadpool(prepare, body, format, token, "the request body")
-        return (await answer(inputs, k, map))[0]
+            inputs = prepare(body, format, token, "the request body")
+        # built from plain floats and ints as `Answer` describes it; skipping the response
+        # model's validation saves about half a millisecond a request
+        return JSONResponse((await answer(inputs, k, map))[0])
 
     @app.post("/localize/batch", response_model=BatchAnswer)
-    async def localize_batch(req: BatchRequest) -> dict[str, Any]:
+    async def localize_batch(req: BatchRequest) -> Response:
         """Several scans (base64) in one JSON request, each with its own format."""
         check_map(req.map)
 
@@ -194,7 +196,7 @@ def create_app(
 
         with batcher.arriving():
             inputs = await run_in_threadpool(decode_all)
-        return {"answers": await answer(inputs, req.k, req.map)}
+        return JSONResponse({"answers": await answer(inputs, req.k, req.map)})
 
     @app.get("/health")
     async def health() -> dict[str, Any]:

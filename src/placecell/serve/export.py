@@ -40,6 +40,7 @@ from placecell.config.model import ModelConfig
 from placecell.errors import CheckpointError
 from placecell.evaluation.index import model_checksum
 from placecell.evaluation.retrieval import EmbedSettings
+from placecell.models.place_model import PlaceModel
 from placecell.models.sampling import farthest_point_chain
 from placecell.models.trained import load_trained
 from placecell.models.views import ScanView, make_view, model_view
@@ -57,12 +58,10 @@ class _Embedding(torch.nn.Module):
 
     def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
-        self.encoder = model.encoder
-        self.normalize = bool(model.normalize)
+        self.model = PlaceModel(model.encoder, None, bool(model.normalize))
 
     def forward(self, x: torch.Tensor, *centroids: torch.Tensor) -> torch.Tensor:
-        emb = self.encoder(x, list(centroids)) if centroids else self.encoder(x)
-        return torch.nn.functional.normalize(emb, dim=-1) if self.normalize else emb
+        return self.model.embed(x, list(centroids))
 
 
 def centroid_counts(model: torch.nn.Module) -> list[int]:
@@ -193,11 +192,13 @@ def load_exported(path: Path | str, threads: int | None = None) -> Exported:
         if threads:
             options.intra_op_num_threads = threads
         session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-
+        options.add_free_dimension_override_by_name("batch", 1)
+        single = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         names = [i.name for i in session.get_inputs()]
 
         def run(*arrays: np.ndarray) -> np.ndarray:
-            return session.run(None, dict(zip(names, arrays)))[0]
+            s = single if len(arrays[0]) == 1 else session
+            return s.run(None, dict(zip(names, arrays)))[0]
     else:
         module = torch.jit.load(str(path), map_location="cpu").eval()
 

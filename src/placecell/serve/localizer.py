@@ -36,17 +36,23 @@ def torch_embedder(checkpoint: Path | str, device: str = "cpu") -> Embedder:
     from placecell.config import AugmentConfig
     from placecell.evaluation.index import model_checksum
     from placecell.evaluation.retrieval import EmbedSettings
+    from placecell.models.sampling import farthest_point_chain
     from placecell.models.trained import load_trained
     from placecell.models.views import model_view
+    from placecell.serve.export import centroid_counts
 
     trained = load_trained(checkpoint, device)
     model = trained.model.eval()
     e = EmbedSettings.from_config(trained.config)
     view = model_view(model, AugmentConfig(decimation=e.decimation, num_points=e.num_points))
+    # on CPU, FPS of a few scans is several times faster in numpy (same indices)
+    counts = centroid_counts(model) if torch.device(device).type == "cpu" else []
 
     def embed(x: np.ndarray) -> np.ndarray:
+        fps = farthest_point_chain(x[..., :3], counts) if counts else []
         with torch.inference_mode():
-            return model.embed(torch.from_numpy(x).to(device)).float().cpu().numpy()
+            centroids = [torch.from_numpy(c).to(device) for c in fps]
+            return model.embed(torch.from_numpy(x).to(device), centroids).float().cpu().numpy()
 
     return Embedder(
         lambda points, token: view.eval(points, token, e.seed),
