@@ -1,5 +1,6 @@
-"""Latency per scan of the embedding model: torch eager against the exported ONNX
-(onnxruntime) and TorchScript models, on the same prepared inputs, in one process.
+"""Latency per scan of the embedding model: torch eager (FPS in torch, and in numpy as
+``placecell serve --checkpoint`` runs it) against the exported ONNX (onnxruntime) and
+TorchScript models, on the same prepared inputs, in one process.
 
     .venv/bin/python bench/bench_export.py --checkpoint runs/latest [--scans 200] [--threads 2]
 
@@ -26,6 +27,7 @@ from placecell.evaluation.retrieval import EmbedSettings
 from placecell.models.trained import load_trained
 from placecell.runs import atomic_write_text
 from placecell.serve.export import export_model, load_exported
+from placecell.serve.localizer import torch_embedder
 from placecell.studies import provenance
 
 
@@ -70,7 +72,12 @@ def main() -> None:
             with torch.inference_mode():
                 return model.embed(torch.from_numpy(x)).numpy()
 
-        times = {"eager": timed(eager, inputs, args.warmup)}
+        times = {
+            "eager": timed(eager, inputs, args.warmup),
+            "eager, FPS in numpy": timed(
+                torch_embedder(args.checkpoint).embed, inputs, args.warmup
+            ),
+        }
         for fmt, m in exported.items():
             times[fmt] = timed(m.embed, inputs, args.warmup)
     base = float(np.median(times["eager"]))
@@ -91,7 +98,9 @@ def main() -> None:
             "|---|---|---|---|",
             *[f"| {' | '.join(r)} |" for r in rows],
             "",
-            "The exported models' times include their FPS pre-step (numpy, outside the graph); "
+            "`eager` is the checkpoint's `embed` (FPS in torch); `eager, FPS in numpy` is what "
+            "`placecell serve --checkpoint` runs. The exported models' times include their FPS "
+            "pre-step (numpy, outside the graph); "
             f"the view (seeded decimation of a 34k-point scan) takes {prep_ms:.2f} ms more "
             "for every model.",
             "",

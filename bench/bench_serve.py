@@ -6,9 +6,9 @@ memory, at several concurrencies, against a real ``placecell serve`` process.
         [--soak 10000] [--markdown docs/results/serve-small/serve.md]
 
 The server listens on a free 127.0.0.1 port; requests are the ``.pcd.bin`` files of ``--scans``
-in turn, over as many keep-alive connections as the concurrency (an ``http.client`` thread each), bounded by
-``--requests`` per level and ``--max-seconds`` overall. ``--soak`` more requests (concurrency 8)
-measure the server's RSS growth. Prints one JSON object and a table.
+in turn, over as many keep-alive connections as the concurrency (an ``http.client`` thread
+each), bounded by ``--requests`` per level and ``--max-seconds`` overall. ``--soak`` more
+requests (concurrency 8) measure the server's RSS growth. Prints one JSON object and a table.
 """
 
 from __future__ import annotations
