@@ -229,7 +229,8 @@ class HDL32E:
             dirs_map = dirs @ rot.T
         else:
             rots, starts = _firing_poses(np.asarray(start_pose, dtype=np.float64), pose, self)
-            dirs_map = np.einsum("aij,arj->ari", rots, dirs.reshape(self.n_azimuth, -1, 3))
+            # one rotation per firing, as a batched matmul (an einsum here took 9 ms a sweep)
+            dirs_map = np.matmul(dirs.reshape(self.n_azimuth, -1, 3), rots.transpose(0, 2, 1))
             dirs_map = dirs_map.reshape(-1, 3)
             starts = np.repeat(starts, self.n_rings, axis=0)
         if dynamic is not None and dynamic.n_faces:
@@ -260,7 +261,9 @@ class HDL32E:
             spec = np.where(soaked, np.maximum(spec, WET_SPECULAR), spec)
         # Diffuse (Lambertian) share plus a mirror glint that only shows near normal incidence;
         # off the glint, a mirror-like surface sends the beam away (or through glass): lost.
-        glint = cos_inc**100
+        glint = np.zeros_like(cos_inc)  # only mirror-like surfaces glint (spec > 0)
+        shiny = spec > 0
+        glint[shiny] = cos_inc[shiny] ** 100
         albedo = refl * (1 - spec) * cos_inc + spec * glint
         power = np.where(retro, 1.0, albedo) / np.maximum(r / 50.0, 0.05) ** 2
         p_detect = 1.0 - np.exp(-power / self.detect_power)
