@@ -67,6 +67,19 @@ def test_exact_search_equals_brute_force_and_stays_in_its_map(built):
         assert all(recs[i].map_name == name for i in got.ravel())
 
 
+def test_search_over_every_map_equals_brute_force_and_survives_a_round_trip(built, tmp_path):
+    recs, vecs, _, index = built
+    queries = unit(np.random.default_rng(3), 9, 16)
+    sims = queries @ vecs.T
+    for idx in (index, PlaceIndex.load(index.save(tmp_path / "ix"))):
+        scores, got = idx.search_all(queries, k=6)
+        np.testing.assert_array_equal(got, np.argsort(-sims, axis=1)[:, :6])
+        np.testing.assert_allclose(scores, -np.sort(-sims, axis=1)[:, :6], rtol=1e-5, atol=1e-6)
+    scores, got = index.search_all(queries, k=70)  # more than the 60 scans: pads at the end
+    assert (got[:, 60:] == -1).all() and np.isnan(scores[:, 60:]).all()
+    assert sorted(got[0, :60]) == list(range(60))
+
+
 def test_l2_metric_for_unnormalised_vectors_scores_are_negative_distances():
     recs = records(20, maps=("alpha",))
     vecs = np.random.default_rng(2).normal(size=(20, 8)).astype(np.float32) * 3

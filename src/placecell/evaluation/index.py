@@ -86,6 +86,11 @@ class PlaceIndex:
         self.schema = schema
         self._indexes = indexes
         self._rows = {name: np.flatnonzero(np.array(meta.map) == name) for name in indexes}
+        # every map at once: FAISS searches the per-map indexes and merges them by score
+        self._shards = faiss.IndexShards(int(schema["dimension"]), False, True)
+        for name in self.maps:
+            self._shards.add_shard(indexes[name])
+        self._shard_rows = np.concatenate([self._rows[n] for n in self.maps] or [np.zeros(0, int)])
 
     @property
     def maps(self) -> list[str]:
@@ -176,6 +181,16 @@ class PlaceIndex:
         int64 global rows into :attr:`meta` (-1 pads when the map has fewer than k scans).
         """
         index = self._indexes[self._check_map(map_name)]
+        return self._answer(index, self._rows[map_name], queries, k)
+
+    def search_all(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Top-``k`` over every map (for a scan whose map is unknown): the per-map indexes as
+        one ``faiss.IndexShards``, whose merge by score is FAISS's own (one call, not one a map)."""
+        return self._answer(self._shards, self._shard_rows, queries, k)
+
+    def _answer(
+        self, index: Any, rows_of: np.ndarray, queries: np.ndarray, k: int
+    ) -> tuple[np.ndarray, np.ndarray]:
         queries = np.ascontiguousarray(np.atleast_2d(queries), dtype=np.float32)
         if queries.shape[1] != self.schema["dimension"]:
             raise ValueError(
@@ -183,22 +198,13 @@ class PlaceIndex:
                 f"the index has {self.schema['dimension']}"
             )
         raw, local = index.search(queries, int(k))
-        rows = np.where(local >= 0, self._rows[map_name][np.maximum(local, 0)], -1).astype(np.int64)
+        rows = np.where(local >= 0, rows_of[np.maximum(local, 0)], -1).astype(np.int64)
         if self.schema["metric"] == "ip":
             scores = raw.astype(np.float32)
         else:  # FAISS returns squared L2 distances
             scores = -np.sqrt(np.maximum(raw, 0)).astype(np.float32)
         scores[rows < 0] = np.nan
         return scores, rows
-
-    def search_all(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Top-``k`` over every map (for a scan whose map is unknown): per-map results merged by
-        score."""
-        parts = [self.search(name, queries, k) for name in self.maps]
-        scores = np.concatenate([p[0] for p in parts], axis=1)
-        rows = np.concatenate([p[1] for p in parts], axis=1)
-        order = np.argsort(-np.nan_to_num(scores, nan=-np.inf), axis=1, kind="stable")[:, :k]
-        return np.take_along_axis(scores, order, 1), np.take_along_axis(rows, order, 1)
 
     def _check_map(self, map_name: str) -> str:
         if map_name not in self._indexes:
