@@ -25,9 +25,12 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import torch
 
 from placecell.console import print_table
+from placecell.data.points import MIN_POINTS, decode_points
 from placecell.runs import atomic_write_text
+from placecell.serve.localizer import Localizer, exported_embedder, torch_embedder
 from placecell.studies import provenance
 
 
@@ -83,6 +86,25 @@ def load(host: str, port: int, bodies: list[bytes], n: int, concurrency: int, de
     }
 
 
+def in_process(args: argparse.Namespace, bodies: list[bytes]) -> float:
+    """p50 ms of the same work without HTTP (decode, prepare, embed, search), in this process
+    while the server idles: the machine's speed in the same run, since the VM's varies."""
+    if args.model:
+        embedder = exported_embedder(args.model, args.threads)
+    else:
+        torch.set_num_threads(args.threads)
+        embedder = torch_embedder(args.checkpoint)
+    localizer = Localizer(embedder, args.index)
+    times = []
+    for i, body in enumerate(bodies * 2):
+        t0 = time.perf_counter()
+        points = decode_points(body, "nuscenes", "scan", MIN_POINTS)
+        localizer.localize(embedder.prepare(points, "scan")[None], 5)
+        if i >= 20:
+            times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--index", type=Path, required=True)
@@ -134,6 +156,7 @@ def main() -> None:
         load(host, port, bodies, 20, 1, deadline)  # warm-up
         levels = [int(c) for c in args.concurrency.split(",")]
         rows = [load(host, port, bodies, args.requests, c, deadline) for c in levels]
+        alone = in_process(args, bodies)
         soak = None
         if args.soak:
             before = rss_mb(proc.pid)
@@ -153,6 +176,7 @@ def main() -> None:
         "threads": args.threads,
         "levels": rows,
         "soak": soak,
+        "in_process_p50_ms": alone,
         "machine": provenance.machine(),
     }
     print(json.dumps(result))
@@ -169,7 +193,7 @@ def main() -> None:
         ]
         for r in rows
     ]
-    print_table("placecell serve over loopback", cols, table)
+    print_table(f"placecell serve over loopback (in process: p50 {alone:.1f} ms)", cols, table)
     if args.markdown:
         lines = [
             f"Command: `python bench/bench_serve.py --index I {source[0]} M --scans S "
@@ -179,6 +203,9 @@ def main() -> None:
             "| " + " | ".join(cols) + " |",
             "|" + "---|" * len(cols),
             *["| " + " | ".join(str(c) for c in r) + " |" for r in table],
+            "",
+            f"The same work without HTTP (decode, prepare, embed, search), in one process right "
+            f"after the levels: p50 {alone:.1f} ms a scan.",
             "",
         ]
         if soak:
