@@ -166,7 +166,10 @@ class Raycaster:
             )
         dirs = np.ascontiguousarray(directions, dtype=np.float32).reshape(-1, 3)
         starts = origin if ray_origins is None else np.asarray(ray_origins, dtype=np.float64)
-        pad = 0.0 if ray_origins is None else float(np.abs(starts - origin).max(initial=0.0))
+        pad = 0.0
+        if ray_origins is not None:  # max |start - origin|, without an abs pass over (R, 3)
+            off = starts - origin
+            pad = float(max(off.max(initial=0.0), -off.min(initial=0.0)))
         limit = np.full(len(dirs), max_range, np.float32)
         if ray_range is not None:
             limit = np.minimum(limit, np.asarray(ray_range, dtype=np.float32))
