@@ -4,6 +4,7 @@ protocols, numbers recomputed from retrievals.csv, the table and the pictures.""
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
@@ -48,7 +49,9 @@ def test_realism_study_on_the_tiny_world(tmp_path):
     assert "| street |" in text and "| 0-1 m | same |" in text
     pictures = place_pictures(out, profile="tiny", location="boston-seaport")
     assert all(p.stat().st_size > 10_000 for p in pictures)
-    # the lite models, both objectives, both protocols, on one variant (tiny settings)
+    # the lite models, both objectives, both protocols, on one variant (tiny settings); its
+    # world was deleted after scoring, so it is simulated again
+    shutil.rmtree(out / "worlds" / "street")
     with_models = run_realism(
         out,
         profile="tiny",
@@ -57,6 +60,7 @@ def test_realism_study_on_the_tiny_world(tmp_path):
         model_overrides=tiny_overrides("train.epochs=1"),
         command="test",
     )
+    assert (out / "worlds" / "street" / "v1.0-trainval").is_dir()
     models = with_models["variants"]["street"]["models"]
     assert set(models) == {"classification", "contrastive"}
     for objective in models.values():

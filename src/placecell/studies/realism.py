@@ -177,6 +177,9 @@ def run_realism(
             row["cpus"] = os.cpu_count()
             for protocol in PROTOCOLS:
                 _scan_context(root, protocol, out / name / f"scan-context-{protocol}")
+        elif name in models and "models" not in row and not root.is_dir():
+            info(f"[bold]{name}[/bold]: simulating the {profile} world again for the models")
+            simulate(profile, seed, root, realism=realism)  # the same seed gives the same bytes
         if root.is_dir():  # what the world's files say (skipped once the world is deleted)
             if "table1" not in row:
                 row["table1"] = _table1(root)
