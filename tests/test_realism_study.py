@@ -11,7 +11,12 @@ import pytest
 from helpers import tiny_overrides
 from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.studies.realism import PROTOCOLS, run_realism, variant
-from placecell.studies.realism_report import place_pictures, realism_table, write_realism
+from placecell.studies.realism_report import (
+    place_pictures,
+    realism_table,
+    training_lines,
+    write_realism,
+)
 
 
 def test_variants_are_named_clearly():
@@ -69,3 +74,5 @@ def test_realism_study_on_the_tiny_world(tmp_path):
         # (the tiny world's paper split keeps no validation query: its recall is None)
         assert objective["autoplace"]["9"] is not None, objective
     assert len(realism_table(with_models)[1]) == 4  # Scan Context + 2 models, clean
+    curves = training_lines(with_models)
+    assert len(curves) == 2 + 4 + 1 and "street, lite classification, paper: loss" in curves[2]

@@ -22,7 +22,7 @@ from placecell.sim.world import World
 from placecell.studies.realism import OBJECTIVES, PROTOCOLS, RADII
 from placecell.tables import fmt, markdown_table
 
-__all__ = ["realism_table", "revisits_table", "write_realism", "place_pictures"]
+__all__ = ["realism_table", "revisits_table", "training_lines", "write_realism", "place_pictures"]
 
 
 def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
@@ -71,6 +71,22 @@ def revisits_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     return columns, rows
 
 
+def training_lines(result: dict[str, Any]) -> list[str]:
+    """How far each model run trained: its mean training loss epoch by epoch (a fixed budget is
+    not a plateau, so the reader sees where each run stopped)."""
+    lines = []
+    for name, row in result.get("variants", {}).items():
+        for objective, protocols in row.get("models", {}).items():
+            for protocol, scores in protocols.items():
+                losses = scores.get("loss_by_epoch", [])
+                if losses:
+                    curve = " → ".join(f"{x:.3f}" for x in losses)
+                    lines.append(f"- {name}, lite {objective}, {protocol}: loss by epoch {curve}")
+    if not lines:
+        return []
+    return ["How far the model runs trained (mean training loss of each epoch):", "", *lines, ""]
+
+
 def write_realism(result: dict[str, Any], out: Path) -> Path:
     """``realism.md``: the table, the command, the machine and what each variant is."""
     columns, rows = realism_table(result)
@@ -90,6 +106,7 @@ def write_realism(result: dict[str, Any], out: Path) -> Path:
         "",
         *markdown_table(*revisits_table(result)),
         "",
+        *training_lines(result),
         f"Command: `{result.get('command', '')}`. Machine: {machine.get('cpu', '?')}, "
         f"{machine.get('cores', '?')} cores, placecell {result.get('placecell_version')}, "
         f"commit {str(machine.get('git_commit'))[:10]}.",
