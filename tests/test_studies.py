@@ -272,3 +272,21 @@ def test_training_numbers_of_a_run_stopped_in_its_first_epoch_use_train_seconds(
     )
     numbers = training_numbers(tmp_path)
     assert numbers["train_s"] == 118.5 and numbers["epochs"] == 0 and numbers["epoch_s"] is None
+
+
+def test_a_published_command_names_no_folder_of_this_machine(tmp_path):
+    work = tmp_path / "work"
+    argv = [
+        "placecell",
+        "bench",
+        "realism",
+        "--out",
+        str(work / "runs" / "r"),
+        f"data.dataroot={work / 'worlds' / 's'}",
+        "--scans",
+        "/elsewhere/scans",
+    ]
+    got = provenance.command_line(argv, cwd=work)
+    assert got == (
+        "placecell bench realism --out runs/r data.dataroot=worlds/s --scans /elsewhere/scans"
+    )

@@ -87,7 +87,17 @@ def describe(m: dict[str, Any]) -> str:
     )
 
 
-def command_line(argv: Sequence[str] | None = None) -> str:
-    """The command as a user would type it again: ``placecell`` plus the arguments, shell-quoted."""
+def command_line(argv: Sequence[str] | None = None, cwd: Path | str | None = None) -> str:
+    """The command as a user would type it again: ``placecell`` plus the arguments, shell-quoted,
+    with absolute paths inside the working folder written relative to it (also as the value of
+    a ``key=value`` override), so a published command names no folder of this machine."""
     argv = list(sys.argv if argv is None else argv)
-    return shlex.join(["placecell", *argv[1:]])
+    here = str(Path(cwd or os.getcwd()).resolve()) + os.sep
+
+    def rel(arg: str) -> str:
+        key, sep, value = arg.partition("=")
+        if not sep or "/" in key:  # not a key=value override: the whole argument
+            key, sep, value = "", "", arg
+        return key + sep + value[len(here) :] if value.startswith(here) else arg
+
+    return shlex.join(["placecell", *(rel(a) for a in argv[1:])])
