@@ -181,14 +181,14 @@ class PlaceIndex:
         int64 global rows into :attr:`meta` (-1 pads when the map has fewer than k scans).
         """
         index = self._indexes[self._check_map(map_name)]
-        return self._answer(index, self._rows[map_name], queries, k)
+        return self._search_in(index, self._rows[map_name], queries, k)
 
     def search_all(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Top-``k`` over every map (for a scan whose map is unknown): the per-map indexes as
         one ``faiss.IndexShards``, whose merge by score is FAISS's own (one call, not one a map)."""
-        return self._answer(self._shards, self._shard_rows, queries, k)
+        return self._search_in(self._shards, self._shard_rows, queries, k)
 
-    def _answer(
+    def _search_in(
         self, index: Any, rows_of: np.ndarray, queries: np.ndarray, k: int
     ) -> tuple[np.ndarray, np.ndarray]:
         queries = np.ascontiguousarray(np.atleast_2d(queries), dtype=np.float32)
