@@ -30,7 +30,7 @@ import torch
 from placecell.console import print_table
 from placecell.data.points import MIN_POINTS, decode_points
 from placecell.runs import atomic_write_text
-from placecell.serve.localizer import Localizer, exported_embedder, torch_embedder
+from placecell.serve.localizer import Localizer, answers, exported_embedder, torch_embedder
 from placecell.studies import provenance
 
 
@@ -98,8 +98,7 @@ def in_process(args: argparse.Namespace, bodies: list[bytes]) -> float:
     times = []
     for i, body in enumerate(bodies * 2):
         t0 = time.perf_counter()
-        points = decode_points(body, "nuscenes", "scan", MIN_POINTS)
-        localizer.localize(embedder.prepare(points, "scan")[None], 5)
+        answers(localizer, [(decode_points(body, "nuscenes", "scan", MIN_POINTS), "scan")], 5)
         if i >= 20:
             times.append((time.perf_counter() - t0) * 1e3)
     return float(np.median(times))
