@@ -251,3 +251,28 @@ def test_simulate_command_lists_and_checks_effects(tmp_path):
     assert marker["effects"] == ["traffic"] and marker["realism"] == "clean-with-traffic"
     again = CliRunner().invoke(app, ["simulate", "-p", "tiny", "-o", str(tmp_path / "c")])
     assert again.exit_code != 0 and "clean-with-traffic" in str(again.exception)  # not ours
+
+
+def test_the_revisit_parameters_reach_the_drive_plans():
+    """``bench/bench_revisits.py`` sweeps these two module constants; a sweep that did not
+    reach the plans would measure the calibrated world over and over."""
+    from unittest import mock
+
+    from placecell.sim import drives
+
+    def lanes_and_headings(logs) -> np.ndarray:
+        return np.concatenate([np.r_[s.xyz[:, :2].ravel(), s.yaw] for g in logs for s in g.scenes])
+
+    small = get_profile("small")  # the tiny world has too few dates to revisit anything
+
+    def plans():
+        return lanes_and_headings(plan_drives(World(BOS, small.maps[BOS], 0, STREET)))
+
+    base = plans()
+    with (
+        mock.patch.object(drives, "REVISIT_SAME_LANE", 0.0),
+        mock.patch.object(drives, "REVISIT_REVERSE", 2.0),
+    ):
+        moved = plans()
+    assert base.shape != moved.shape or not np.allclose(base, moved)
+    assert np.array_equal(base, plans())  # the patch is undone

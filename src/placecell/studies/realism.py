@@ -40,7 +40,7 @@ from placecell.studies.realism_revisits import revisit_breakdown
 from placecell.studies.runner import REDO_HINT, ensure_run
 from placecell.training.logbook import read_training_metrics
 
-__all__ = ["run_realism", "variant", "VARIANTS", "RADII", "OBJECTIVES"]
+__all__ = ["run_realism", "score_world", "variant", "VARIANTS", "RADII", "OBJECTIVES"]
 
 RADII = (2.0, 9.0, 18.0)
 PROTOCOLS = ("paper", "autoplace")
@@ -173,10 +173,9 @@ def run_realism(
             row["simulate_seconds"] = row.get("simulate_seconds") or round(
                 time.perf_counter() - started, 1
             )
-            row["world"] = _world_stats(root)
+            scores = score_world(root, out / name, query_set)
+            row.update({k: scores[k] for k in ("world", "table1", "revisits")})
             row["cpus"] = os.cpu_count()
-            for protocol in PROTOCOLS:
-                _scan_context(root, protocol, out / name / f"scan-context-{protocol}")
         elif name in models and "models" not in row and not root.is_dir():
             info(f"[bold]{name}[/bold]: simulating the {profile} world again for the models")
             simulate(profile, seed, root, realism=realism)  # the same seed gives the same bytes
@@ -198,6 +197,20 @@ def run_realism(
         if not keep_worlds and root.exists():
             shutil.rmtree(root)
     return result
+
+
+def score_world(root: Path, folder: Path, query_set: str = "val") -> dict[str, Any]:
+    """What the calibration reads off one written world: Scan Context under each protocol
+    (evaluations in ``folder/scan-context-<protocol>``, reused when present), the paper
+    protocol's Table 1 ratios and the autoplace breakdown by kind of revisit."""
+    for protocol in PROTOCOLS:
+        _scan_context(root, protocol, folder / f"scan-context-{protocol}")
+    return {
+        "world": _world_stats(root),
+        "table1": _table1(root),
+        "revisits": revisit_breakdown(root, folder / "scan-context-autoplace", query_set),
+        "scan_context": {p: _recalls(folder / f"scan-context-{p}", query_set) for p in PROTOCOLS},
+    }
 
 
 def _write(path: Path, result: dict[str, Any]) -> None:
