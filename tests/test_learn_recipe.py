@@ -18,6 +18,7 @@ from placecell.losses import MaskedCrossEntropy, SoftNeighbourCrossEntropy, gaus
 from placecell.models import build_model
 from placecell.models.trained import load_checkpoint
 from placecell.places.labels import ClassSpace
+from placecell.studies.recipes import PAPER
 from placecell.training.levels import build_levels
 from placecell.training.loop import train
 from placecell.training.optim import build_optimizers
@@ -109,20 +110,21 @@ def test_levels_add_their_weighted_losses():
 def test_head_optimiser_groups():
     recs = _records()
     fine = ClassSpace.from_records(recs, 1.0)
-    cfg = load_config("lite", ["model.embedding_dim=16"])
+    cfg = load_config("lite", [*PAPER, "model.embedding_dim=16"])
     model = build_model(cfg.model, fine.num_classes, seed=0)
     opt, head_opt = build_optimizers(model, None, cfg.train)
     assert head_opt is None and len(opt.param_groups) == 1  # the paper recipe: one group
     assert [id(p) for p in opt.param_groups[0]["params"]] == [id(p) for p in model.parameters()]
-    cfg = load_config("lite", ["train.head_lr=0.01", "train.head_weight_decay=0"])
+    cfg = load_config("lite", [*PAPER, "train.head_lr=0.01", "train.head_weight_decay=0"])
     opt, head_opt = build_optimizers(model, None, cfg.train)
     assert head_opt is None and [g["lr"] for g in opt.param_groups] == [cfg.train.lr, 0.01]
     assert {id(p) for p in opt.param_groups[1]["params"]} == {
         id(p) for p in model.head.parameters()
     }
-    cfg = load_config("lite", ["train.head_optimizer=sgd", "train.head_lr=0.1"])
+    cfg = load_config("lite")  # the default since the learning study: the decoders on SGD
     opt, head_opt = build_optimizers(model, None, cfg.train)
     assert isinstance(head_opt, torch.optim.SGD) and head_opt.defaults["momentum"] == 0.9
+    assert head_opt.defaults["lr"] == 1.0 and head_opt.defaults["weight_decay"] == 0.0005
     assert not {id(p) for p in model.head.parameters()} & {
         id(p) for g in opt.param_groups for p in g["params"]
     }

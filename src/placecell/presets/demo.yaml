@@ -18,6 +18,11 @@ train:
   batch_size: 32
   lr: 0.002
   scheduler: cosine
+  # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
+  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study
+  head_optimizer: sgd
+  head_lr: 1.0
+  head_weight_decay: 0.0005
   warmup: 20
   workers: 1
   threads: 2

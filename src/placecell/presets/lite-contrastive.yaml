@@ -24,6 +24,11 @@ train:
   batch_size: 32
   lr: 0.001
   scheduler: cosine
+  # as lite.yaml, so that the two differ only by the objective (a triplet loss has no class
+  # decoders for these to train)
+  head_optimizer: sgd
+  head_lr: 1.0
+  head_weight_decay: 0.0005
   warmup: 100
   workers: 1
   threads: 2

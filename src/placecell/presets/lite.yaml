@@ -1,5 +1,5 @@
 # A CPU preset: the lite PointNet++ (half widths, 256-d embedding, L2 on), decimation 20, batch 32,
-# two torch threads and one loader worker. Everything else as the paper.
+# two torch threads and one loader worker, the decoders on their own SGD. Otherwise as the paper.
 # Run:  placecell train --config lite data.dataroot=worlds/small
 data:
   dataroot: worlds/small
@@ -17,6 +17,11 @@ train:
   batch_size: 32
   lr: 0.001
   scheduler: cosine
+  # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
+  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study
+  head_optimizer: sgd
+  head_lr: 1.0
+  head_weight_decay: 0.0005
   warmup: 100
   workers: 1
   threads: 2

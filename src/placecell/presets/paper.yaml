@@ -1,5 +1,7 @@
 # The paper's setting (its best row: embedding 512, decimation 20, L2 normalisation on, batch 64),
 # PointNet++ SSG backbone in metres, masked cross-entropy over 1 m cells with the 8 neighbours masked.
+# One change from the learning study: the class decoders train on their own SGD (`paper-exact` keeps
+# the paper's single optimiser).
 # The paper reports ~40 s per epoch and ~6 h of training on nuScenes (about 540 epochs) on a GPU;
 # it does not state the optimiser, so Adam at 1e-3 with a cosine schedule is our choice.
 # Run:  placecell train --config paper data.dataroot=/path/to/nuscenes
@@ -23,6 +25,11 @@ train:
   lr: 0.001
   optimizer: adam
   scheduler: cosine
+  # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
+  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study
+  head_optimizer: sgd
+  head_lr: 1.0
+  head_weight_decay: 0.0005
   warmup: 500
   workers: 4
   device: auto
