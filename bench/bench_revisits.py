@@ -31,6 +31,7 @@ from placecell.sim import drives
 from placecell.sim.simulate import simulate
 from placecell.studies import provenance
 from placecell.studies.realism import score_world
+from placecell.tables import markdown_table
 
 
 def parse_grid(text: str) -> list[tuple[float, float]]:
@@ -129,9 +130,7 @@ def main() -> None:
             f"Command: `python bench/bench_revisits.py --profile {args.profile} --seeds "
             f"{args.seeds} --grid {args.grid}`; machine: {machine}.",
             "",
-            "| " + " | ".join(COLUMNS) + " |",
-            "|" + "---|" * len(COLUMNS),
-            *("| " + " | ".join(r) + " |" for r in rows),
+            *markdown_table(COLUMNS, rows),
             "",
         ]
         atomic_write_text(args.markdown, "\n".join(lines))

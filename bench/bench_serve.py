@@ -32,6 +32,7 @@ from placecell.data.points import MIN_POINTS, decode_points
 from placecell.runs import atomic_write_text
 from placecell.serve.localizer import Localizer, answers, exported_embedder, torch_embedder
 from placecell.studies import provenance
+from placecell.tables import markdown_table
 
 
 def rss_mb(pid: int) -> float:
@@ -199,9 +200,7 @@ def main() -> None:
             f"--concurrency {args.concurrency} --requests {args.requests} --soak {args.soak} "
             f"--threads {args.threads}`; machine: {provenance.describe(result['machine'])}.",
             "",
-            "| " + " | ".join(cols) + " |",
-            "|" + "---|" * len(cols),
-            *["| " + " | ".join(str(c) for c in r) + " |" for r in table],
+            *markdown_table(cols, table),
             "",
             f"The same work without HTTP (decode, prepare, embed, search), in one process right "
             f"after the levels: p50 {alone:.1f} ms a scan.",
