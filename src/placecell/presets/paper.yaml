@@ -26,7 +26,8 @@ train:
   optimizer: adam
   scheduler: cosine
   # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
-  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study
+  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study (measured
+  # with the lite model on CPU)
   head_optimizer: sgd
   head_lr: 1.0
   head_weight_decay: 0.0005
