@@ -42,15 +42,11 @@ def parse_grid(text: str) -> list[tuple[float, float]]:
     return points
 
 
-def share(revisits: list[dict], offset: str | None = None, direction: str | None = None) -> float:
-    rows = [
-        r
-        for r in revisits
-        if (offset is None or r["offset_m"] == offset)
-        and (direction is None or r["direction"] == direction)
-    ]
+def share(revisits: list[dict], offset: str, direction: str) -> float:
+    """The share of the autoplace queries in one revisit bin (offset, direction)."""
     total = sum(r["queries"] for r in revisits) or 1
-    return sum(r["queries"] for r in rows) / total
+    mine = [r for r in revisits if r["offset_m"] == offset and r["direction"] == direction]
+    return sum(r["queries"] for r in mine) / total
 
 
 COLUMNS = [
