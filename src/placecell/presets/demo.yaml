@@ -1,7 +1,8 @@
 # The demo (`placecell demo`): the simulator's `small` world, the lite model, a few epochs.
-# Sizing: the small world has about 1,480 training scans, so 3 epochs are ~4,400 samples. The lite
-# model costs ~0.07 CPU-seconds per sample and ran at ~10 samples/s on 2 shared, busy cores
-# (bench/bench_train.py): 5–8 minutes. Validation (embedding every database scan) runs once, at the end.
+# Sizing: the small world has about 1,980 training scans, so 3 epochs are ~5,900 samples. The lite
+# model trained at 36-90 samples/s on the 2-core machines we measured (bench/bench_train.py): the
+# whole demo took 2 min 38 s on the faster one. Validation (embedding every database scan) runs once,
+# at the end.
 data:
   dataroot: worlds/small
   protocol: paper
