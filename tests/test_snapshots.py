@@ -110,3 +110,18 @@ def test_max_minutes_stops_and_a_resume_with_the_same_budget_does_no_more_steps(
     m3 = metrics(longer)
     assert m3["status"] == "finished" and m3["steps"] == 2 * STEPS_PER_EPOCH
     assert m3["train_seconds"] > ckpt["train_seconds"]
+
+
+def test_max_steps_zero_saves_the_untrained_model(world: Path, tmp_path: Path) -> None:
+    run = train(tiny_config(world, tmp_path, "train.max_steps=0", "train.val_every=0"))
+    m = metrics(run)
+    assert m["status"] == "stopped at train.max_steps=0" and m["steps"] == 0
+    state = load_checkpoint(run)[1]["model"]
+    norms = [k.removesuffix(".running_mean") for k in state if k.endswith(".running_mean")]
+    assert norms  # no batch went through: every BatchNorm still holds its initial statistics
+    for k in norms:
+        assert torch.equal(state[f"{k}.running_mean"], torch.zeros_like(state[f"{k}.running_mean"]))
+        assert torch.equal(state[f"{k}.running_var"], torch.ones_like(state[f"{k}.running_var"]))
+    one = load_checkpoint(train(tiny_config(world, tmp_path / "one", "train.max_steps=1")))[1]
+    assert not all(torch.equal(state[k], one["model"][k]) for k in state)
+    assert load_trained(run).model.embed(torch.randn(2, 48, 5)).shape == (2, 16)

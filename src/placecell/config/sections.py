@@ -159,8 +159,9 @@ class TrainConfig(_Section):
     checkpoint_every: int | None = Field(None, ge=1, description="also write last.pt every N steps")
     max_steps: int | None = Field(
         None,
-        ge=1,
-        description="stop after this many steps in total; the schedule still spans all epochs",
+        ge=0,
+        description="stop after this many steps in total; the schedule still spans all epochs "
+        "(0: save the untrained model as last.pt and stop, the baseline training has to beat)",
     )
     objective: Literal["classification", "contrastive"] = Field(
         "classification",

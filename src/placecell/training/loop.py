@@ -135,6 +135,8 @@ class Trainer:
         status = "finished"
         stopped = self._stop_reason()
         if stopped:
+            if self.prog.step == 0:  # train.max_steps=0: the untrained model is the result
+                self._save(self.run_dir.last)
             return self._finish(stopped)
         for epoch in range(self.prog.epoch, self.cfg.train.epochs):
             t0 = time.perf_counter()
@@ -224,7 +226,7 @@ class Trainer:
         """Why training stops here (``train.max_steps`` / ``max_minutes`` reached), or None; rank
         0's clock decides."""
         t, prog = self.cfg.train, self.prog
-        if t.max_steps and prog.step >= t.max_steps:
+        if t.max_steps is not None and prog.step >= t.max_steps:
             return stop_status("max_steps", t.max_steps)
         if t.max_minutes and self.dist.broadcast(prog.train_seconds) >= 60 * t.max_minutes:
             return stop_status("max_minutes", t.max_minutes)
