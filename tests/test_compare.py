@@ -228,7 +228,9 @@ def test_snapshot_curve_and_time_to_95(compared: tuple[Path, dict]) -> None:
             read(rd.root / "compare-plan.json")["snapshot_every"] == 2
         )  # max_steps 4, about 2 snapshots
         snaps = read_snapshots(rd.root)
-        assert [s["step"] for s in snaps] == [2, 4] == [p["step"] for p in run["curve"]]
+        # step 0 is the untrained model; the curve starts there
+        assert [s["step"] for s in snaps] == [0, 2, 4] == [p["step"] for p in run["curve"]]
+        assert snaps[0]["samples"] == 0 and snaps[0]["train_seconds"] == 0
         assert all(
             (rd.root / "eval-snapshots" / f"step-{s['step']:07d}.json").is_file() for s in snaps
         )
@@ -365,6 +367,22 @@ def test_budget_plans_snapshots_from_the_pilot_speed(
         -plan_["planned_steps"] // 3
     )
     assert snapshot_every(RunDir(run), cfg, snapshots=1) == every  # kept for a resumed run
+
+
+def test_an_untrained_point_trains_no_step_and_is_done_on_the_next_call(
+    tiny_world: Path, tmp_path: Path
+) -> None:
+    """``train.max_steps=0`` in a study: the model as initialised, fully evaluated, no pilot."""
+    out = tmp_path / "untrained"
+    overrides = [*tiny_overrides("train.epochs=1", "train.val_every=0"), "train.max_steps=0"]
+    args = {"scan_context": False, "latency_queries": 4, "snapshots": 2}
+    result = run_compare(LITE, tiny_world, POINTS[:1], out, overrides, **args)
+    (run,) = result["methods"][0]["runs"]
+    assert run["status"] == "done" and run["action"] == "trained"
+    assert run["training"]["steps"] == 0 and [p["step"] for p in run["curve"]] == [0]
+    assert run["time_to_95_s"] == 0 and run["train_seconds"] == 0
+    again = run_compare(LITE, tiny_world, POINTS[:1], out, overrides, **args)
+    assert again["methods"][0]["runs"][0]["action"] == "skipped"
 
 
 def test_time_to_fraction_on_a_synthetic_curve() -> None:

@@ -17,7 +17,7 @@ from placecell.config.presets import preset_dir
 from placecell.errors import ConfigError
 from placecell.studies.compare import plan
 from placecell.studies.compare_measure import SNAPSHOT_EVALS
-from placecell.studies.learn_report import curves, learn_table
+from placecell.studies.learn_report import curves, goal_lines, learn_table
 from placecell.studies.recipes import RECIPES, recipe_overrides
 from placecell.studies.runner import run_folders
 
@@ -80,7 +80,8 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     for name, m in methods.items():
         if name == "scan-context":
             continue
-        assert sorted(curves(m, "18")) == [16, 32, 48]  # every 16 samples, to 48
+        # the untrained model, then every 16 samples, to 48
+        assert sorted(curves(m, "18")) == [0, 16, 32, 48]
         run = Path(run_folders(out, f"{name}-seed0")[0])
         snap = json.loads((run / SNAPSHOT_EVALS / "step-0000004.json").read_text())
         assert curves(m, "9")[32] == [snap["recall@1"]["9"]]
@@ -93,6 +94,7 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     assert columns == [
         "method",
         "seeds",
+        "0 k",
         "0.016 k",
         "0.032 k",
         "0.048 k",
@@ -104,7 +106,10 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
         curves(methods["pointnet2-classification-paper"], "9"),
         curves(methods["pointnet2-classification-paper"], "18"),
     )
-    assert paper[4] == f"{np.mean(c9[48]):.3f} / {np.mean(c18[48]):.3f}"
+    assert paper[5] == f"{np.mean(c9[48]):.3f} / {np.mean(c18[48]):.3f}"
+    # the goal compares trained models: the untrained point is not a budget
+    goals = goal_lines(result)
+    assert goals and all(line.endswith("of 3 budgets") for line in goals)
     md = (out / "learn.md").read_text()
     assert "scan-context" in md and "Command: `" in md and "Machine: " in md
     assert (out / "learn_curves.png").stat().st_size > 10_000

@@ -30,15 +30,16 @@ def test_snapshots_every_n_steps_and_at_the_end(world: Path, tmp_path: Path) -> 
     snaps = read_snapshots(run)
     total = 2 * STEPS_PER_EPOCH
     assert [s["step"] for s in snaps] == [
+        0,
         5,
         10,
         15,
         total,
-    ]  # every 5 steps, then the end of training
-    assert [s["epoch"] for s in snaps] == [1, 2, 2, 2]
+    ]  # the untrained model, every 5 steps, then the end of training
+    assert [s["epoch"] for s in snaps] == [0, 1, 2, 2, 2]
     assert [s["samples"] for s in snaps] == [8 * s["step"] for s in snaps]  # batch 8, one process
     seconds = [s["train_seconds"] for s in snaps]
-    assert all(0 < a < b for a, b in itertools.pairwise(seconds))
+    assert seconds[0] == 0 and all(0 < a < b for a, b in itertools.pairwise(seconds[1:]))
     assert seconds[-1] <= metrics(run)["train_seconds"] + 1e-3
     for s in snaps:
         assert set(s) == {"step", "epoch", "samples", "train_seconds", "path"} and s[
@@ -97,7 +98,8 @@ def test_max_minutes_stops_and_a_resume_with_the_same_budget_does_no_more_steps(
         and ckpt["train_seconds"] > 60e-6
         and ckpt["train_seconds"] == m["train_seconds"]
     )
-    assert [s["step"] for s in read_snapshots(run)] == [1]  # the stop is the end of this training
+    # the untrained model, and the stop as the end of this training
+    assert [s["step"] for s in read_snapshots(run)] == [0, 1]
     again = train(tiny_config(world, tmp_path, *budget), resume=run)
     m2 = metrics(again)
     assert again == run and m2["steps"] == 1 and m2["status"] == m["status"]

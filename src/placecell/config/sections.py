@@ -211,7 +211,7 @@ class TrainConfig(_Section):
     snapshot_every: int | None = Field(
         None,
         ge=1,
-        description="every N steps and at the end write "
+        description="at step 0, every N steps and at the end write "
         "checkpoints/step-<NNNNNNN>.pt and a line of snapshots.jsonl",
     )
     max_minutes: float | None = Field(

@@ -185,7 +185,7 @@ def snapshot_every(run: RunDir, cfg: Config, snapshots: int) -> int:
         return int(read_json(path)["snapshot_every"])
     metrics = read_training_metrics(run.metrics_json, REDO_HINT)
     planned = cfg.train.epochs * int(metrics["steps_per_epoch"])
-    if cfg.train.max_steps:
+    if cfg.train.max_steps is not None:
         planned = min(planned, cfg.train.max_steps)
     snaps = read_snapshots(run.root)
     rate = (
@@ -218,6 +218,8 @@ def ensure_point(
     the end and evaluate. ``every`` fixes the interval (steps) instead: no pilot."""
     from placecell.training.loop import train
 
+    if every is None and cfg.train.max_steps == 0:
+        every = 1  # the untrained model: nothing to pilot, its only snapshot is step 0
     if every is not None:
         full = cfg.model_copy(deep=True)
         full.train.snapshot_every = every
@@ -227,7 +229,7 @@ def ensure_point(
     if piloted:
         pilot = cfg.model_copy(deep=True)
         pilot.run.runs_dir, pilot.run.name = Path(out), name
-        limit = cfg.train.max_steps or math.inf
+        limit = math.inf if cfg.train.max_steps is None else cfg.train.max_steps
         pilot.train.max_steps = int(max(1, min(PILOT_STEPS, limit // max(snapshots, 1))))
         pilot.train.snapshot_every = pilot.train.max_steps
         info(f"{name}: pilot of {pilot.train.max_steps} steps (speed and steps per epoch)")

@@ -34,7 +34,7 @@ def curves(method: dict[str, Any], radius: str, every: int | None = None) -> dic
         points = run.get("curve") or []
         for i, point in enumerate(points):
             value = point[RECALL_1].get(radius)
-            if value is not None and point.get("samples"):
+            if value is not None and point.get("samples") is not None:
                 step = every if i < len(points) - 1 else None
                 out.setdefault(_budget(int(point["samples"]), step), []).append(float(value))
     return dict(sorted(out.items()))
@@ -154,7 +154,7 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
             continue
         for r in RADII:
             mine, theirs = curves(m, r, every), curves(twin, r, every)
-            common = [b for b in mine if b in theirs]
+            common = [b for b in mine if b in theirs and b > 0]  # 0: both untrained
             if not common:
                 continue
             wins = sum(np.mean(mine[b]) >= np.mean(theirs[b]) for b in common)

@@ -130,7 +130,7 @@ def training_done(run: RunDir, cfg: Config) -> bool:
     limits = {
         stop_status(key, value)
         for key in ("max_steps", "max_minutes")
-        if (value := getattr(cfg.train, key))
+        if (value := getattr(cfg.train, key)) is not None
     }
     return status == "finished" or status in limits
 

@@ -138,6 +138,8 @@ class Trainer:
             if self.prog.step == 0:  # train.max_steps=0: the untrained model is the result
                 self._save(self.run_dir.last)
             return self._finish(stopped)
+        if self.cfg.train.snapshot_every and self.prog.step == 0 and self._snapped_at is None:
+            self._snapshot()  # step 0: the untrained model starts every curve
         for epoch in range(self.prog.epoch, self.cfg.train.epochs):
             t0 = time.perf_counter()
             seen, stopped = self._epoch(epoch)

@@ -1,7 +1,8 @@
 """Training snapshots (``train.snapshot_every``) and the training clock (``train.max_minutes``).
 
 A snapshot is a checkpoint like ``last.pt`` (loadable by
-:func:`~placecell.models.trained.load_trained`) written every N steps and at the end of
+:func:`~placecell.models.trained.load_trained`) written before the first step (step 0, the
+untrained model that every learning curve has to beat), every N steps and at the end of
 training to ``<run>/checkpoints/step-<NNNNNNN>.pt``, with one JSON line in
 ``<run>/snapshots.jsonl`` (wrapped here)::
 
