@@ -114,6 +114,24 @@ def test_max_minutes_stops_and_a_resume_with_the_same_budget_does_no_more_steps(
     assert m3["train_seconds"] > ckpt["train_seconds"]
 
 
+def test_frozen_batchnorm_keeps_its_initial_statistics_and_trains_the_rest(
+    world: Path, tmp_path: Path
+) -> None:
+    steps = ["train.max_steps=3", "train.val_every=0"]
+    init = load_checkpoint(train(tiny_config(world, tmp_path / "a", "train.max_steps=0")))[1]
+    frozen = load_checkpoint(
+        train(tiny_config(world, tmp_path / "b", *steps, "train.batchnorm=frozen"))
+    )[1]
+    batch = load_checkpoint(train(tiny_config(world, tmp_path / "c", *steps)))[1]
+    stats = [k for k in init["model"] if k.rsplit(".", 1)[-1] in ("running_mean", "running_var")]
+    assert stats and all(torch.equal(frozen["model"][k], init["model"][k]) for k in stats)
+    assert not any(torch.equal(batch["model"][k], init["model"][k]) for k in stats)
+    affine = [k.replace("running_mean", "weight") for k in stats if k.endswith("running_mean")]
+    assert all(not torch.equal(frozen["model"][k], init["model"][k]) for k in affine)  # γ trains
+    weights = [k for k in init["model"] if k.endswith(".weight") and k not in affine]
+    assert all(not torch.equal(frozen["model"][k], init["model"][k]) for k in weights)
+
+
 def test_max_steps_zero_saves_the_untrained_model(world: Path, tmp_path: Path) -> None:
     run = train(tiny_config(world, tmp_path, "train.max_steps=0", "train.val_every=0"))
     m = metrics(run)

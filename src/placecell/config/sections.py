@@ -163,6 +163,12 @@ class TrainConfig(_Section):
         description="stop after this many steps in total; the schedule still spans all epochs "
         "(0: save the untrained model as last.pt and stop, the baseline training has to beat)",
     )
+    batchnorm: Literal["batch", "frozen"] = Field(
+        "batch",
+        description="batch: BatchNorm normalises with batch statistics and tracks running ones "
+        "(the paper); frozen: every BatchNorm keeps its initial statistics (mean 0, var 1) and "
+        "only its affine γ, β train",
+    )
     objective: Literal["classification", "contrastive"] = Field(
         "classification",
         description="masked cross-entropy over cells (paper) or triplet loss (contrastive section)",

@@ -41,7 +41,7 @@ from placecell.training import checkpoint as ck
 from placecell.training import distributed
 from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
-from placecell.training.optim import build_optimizers, build_scheduler
+from placecell.training.optim import build_optimizers, build_scheduler, freeze_batchnorm
 from placecell.training.progress import VAL_METRIC, Progress, progress_bar, update_best
 from placecell.training.run_book import open_book
 from placecell.training.sampled_head import RowTraining
@@ -165,6 +165,8 @@ class Trainer:
         cfg, prog, book = self.cfg.train, self.prog, self.book
         start_epoch(self.loader, epoch, skip_batches=prog.epoch_step)
         self.net.train()
+        if cfg.batchnorm == "frozen":
+            freeze_batchnorm(self.net)
         per_step = cfg.batch_size * self.dist.world_size
         seen, others = 0, []
         self.clock.resume()  # from here: steps and data loading count, checkpoint writes do not

@@ -108,3 +108,11 @@ def build_scheduler(
 ) -> torch.optim.lr_scheduler.LambdaLR:
     """A per-step :class:`~torch.optim.lr_scheduler.LambdaLR` over :class:`LRFactor`."""
     return torch.optim.lr_scheduler.LambdaLR(optimizer, LRFactor(cfg, steps_per_epoch))
+
+
+def freeze_batchnorm(model: torch.nn.Module) -> None:
+    """Put every BatchNorm of ``model`` in eval mode (call after ``model.train()``): it
+    normalises with its running statistics and stops updating them, while γ and β still train."""
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
