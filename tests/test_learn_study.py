@@ -18,17 +18,23 @@ from placecell.errors import ConfigError
 from placecell.studies.compare import plan
 from placecell.studies.compare_measure import SNAPSHOT_EVALS
 from placecell.studies.learn_report import curves, goal_lines, learn_table
-from placecell.studies.recipes import RECIPES, recipe_overrides
+from placecell.studies.recipes import RECIPES, contrastive_twin, recipe_overrides
 from placecell.studies.runner import run_folders
 
 
-def test_plan_gives_contrastive_only_the_recipes_that_change_it():
+def test_plan_gives_contrastive_the_twin_with_the_same_views():
     points = plan(["pointnet2"], ["classification", "contrastive"], [0], list(RECIPES))
     names = [p.name for p in points]
     assert "pointnet2-classification-best-seed0" in names
     assert "pointnet2-contrastive-sweeps-seed0" in names
     assert "pointnet2-contrastive-levels-seed0" not in names
-    assert len(points) == len(RECIPES) + 2
+    assert len(points) == len(RECIPES) + 3  # contrastive: paper, sweeps, noyaw
+    assert contrastive_twin("head") == contrastive_twin("soft") == "paper"
+    assert contrastive_twin("best") == "sweeps" and contrastive_twin("head-noyaw") == "noyaw"
+    assert contrastive_twin("") == "" and contrastive_twin("magic") is None
+    # listing only a head change still trains contrastive, on its twin's views
+    (twin,) = plan(["pointnet2"], ["contrastive"], [0], ["head-noyaw"])
+    assert twin.name == "pointnet2-contrastive-noyaw-seed0"
     with pytest.raises(ConfigError, match="unknown recipe"):
         recipe_overrides("magic")
     best = load_config("lite", recipe_overrides("best"))
@@ -38,7 +44,8 @@ def test_plan_gives_contrastive_only_the_recipes_that_change_it():
         paper = load_config(preset, recipe_overrides("paper"))
         assert paper.train.head_optimizer == "same" and paper.train.head_lr is None
         assert paper.loss.levels == [] and paper.loss.targets == "mask"
-        assert paper.data.train_sweeps == 0
+        assert paper.data.train_sweeps == 0 and paper.augment.yaw
+    assert not load_config("lite", recipe_overrides("head-noyaw")).augment.yaw
 
 
 def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
@@ -75,6 +82,7 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
         "pointnet2-classification-paper",
         "pointnet2-classification-best",
         "pointnet2-contrastive-paper",
+        "pointnet2-contrastive-sweeps",  # best's twin: the same sweeps
         "scan-context",
     }
     for name, m in methods.items():
@@ -109,7 +117,8 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     assert paper[5] == f"{np.mean(c9[48]):.3f} / {np.mean(c18[48]):.3f}"
     # the goal compares trained models: the untrained point is not a budget
     goals = goal_lines(result)
-    assert goals and all(line.endswith("of 3 budgets") for line in goals)
+    assert len(goals) == 4 and all(line.endswith("of 3 budgets") for line in goals)
+    assert any("best against pointnet2-contrastive-sweeps" in line for line in goals)
     md = (out / "learn.md").read_text()
     assert "scan-context" in md and "Command: `" in md and "Machine: " in md
     assert (out / "learn_curves.png").stat().st_size > 10_000

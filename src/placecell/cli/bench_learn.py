@@ -46,7 +46,8 @@ def learn(
     contrastive: bool = typer.Option(
         True,
         "--contrastive/--no-contrastive",
-        help="Also train contrastive (paper and sweeps recipes) on the same encoders.",
+        help="Also train contrastive on the same encoders, with the data and augmentation of "
+        "each recipe (its paper, sweeps or noyaw twin).",
     ),
     seeds: int = typer.Option(3, "--seeds", min=1, help="Seeds per recipe."),
     samples: int = typer.Option(

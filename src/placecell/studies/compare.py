@@ -45,7 +45,7 @@ from placecell.studies.compare_collect import SCAN_CONTEXT, collect
 from placecell.studies.compare_latency import model_latency, scan_context_latency
 from placecell.studies.compare_measure import LATENCY_FILE, evaluate_snapshots, read_snapshots
 from placecell.studies.compare_report import write_compare
-from placecell.studies.recipes import applies, recipe_overrides, sized
+from placecell.studies.recipes import for_objective, recipe_overrides, sized
 from placecell.studies.runner import (
     EVAL_FOLDER,
     REDO_HINT,
@@ -126,16 +126,16 @@ def plan(
     recipes: Sequence[str] = ("",),
 ) -> list[ComparePoint]:
     """Every run, seed outermost: a killed compare has a whole comparison on its first seed
-    early. A recipe that does not apply to an objective (a class-head change for contrastive
-    training) is left out for it."""
+    early. Contrastive training runs each recipe's contrastive twin, the recipe with the same
+    data and augmentation (:func:`~placecell.studies.recipes.contrastive_twin`)."""
     return list(
         dict.fromkeys(
-            ComparePoint(e, o, s, r)
+            ComparePoint(e, o, s, mine)
             for s in seeds
             for e in encoders
             for o in objectives
             for r in recipes
-            if applies(r, o)
+            if (mine := for_objective(r, o)) is not None
         )
     )
 

@@ -18,7 +18,7 @@ from placecell.evaluation.schema import RECALL_1
 from placecell.runs import atomic_write_text
 from placecell.studies import provenance
 from placecell.studies.compare_collect import SCAN_CONTEXT
-from placecell.studies.recipes import RECIPES, SWEEPS
+from placecell.studies.recipes import contrastive_twin
 
 RADII = ("9", "18")
 
@@ -138,8 +138,9 @@ def paper_lines(result: dict[str, Any]) -> list[str]:
 
 
 def goal_lines(result: dict[str, Any]) -> list[str]:
-    """Classification against contrastive on the same data (with sweeps: the contrastive
-    ``sweeps`` run) at every common budget, per encoder and recipe."""
+    """Classification against contrastive on the same views (the recipe's contrastive twin:
+    ``sweeps`` for a recipe with sweeps, ``noyaw`` without the yaw rotation) at every trained
+    budget, per encoder and recipe."""
     by = {m["method"]: m for m in result["methods"] if m["method"] != SCAN_CONTEXT}
     every = result.get("snapshot_samples")
     lines = []
@@ -147,8 +148,10 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
         if m["objective"] != "classification":
             continue
         recipe = name.removeprefix(f"{m['encoder']}-classification").lstrip("-")
-        same_data = "sweeps" if set(SWEEPS) <= set(RECIPES.get(recipe, [])) else ""
-        twin_name = f"{m['encoder']}-contrastive-{same_data or 'paper'}"
+        same_views = contrastive_twin(recipe)
+        if same_views is None:
+            continue
+        twin_name = "-".join(filter(None, [m["encoder"], "contrastive", same_views]))
         twin = by.get(twin_name)
         if twin is None:
             continue

@@ -10,10 +10,14 @@ their combination, as config overrides on one base config.
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
 * ``head-levels`` — the two that need no sweeps and helped most alone, together: for data
   without sweeps (KITTI, Oxford, a folder of scans, a world simulated without them);
-* ``best`` — all of them.
+* ``best`` — all of them;
+* ``noyaw`` — no random yaw rotation of the training views (``augment.yaw=false``);
+* ``head-noyaw`` — ``head`` without the yaw rotation.
 
-Only ``sweeps`` changes what contrastive training sees; the others change the class head, which
-contrastive training does not have, so :func:`applies` leaves them out for it.
+Contrastive training has no class head, so the head changes mean nothing to it: each recipe's
+contrastive twin (:func:`contrastive_twin`) is the recipe that sees the same data and
+augmentation — ``paper``, ``sweeps`` or ``noyaw`` — so that classification is always compared
+with contrastive training on the same views.
 """
 
 from __future__ import annotations
@@ -30,11 +34,13 @@ PAPER = [
     "train.head_optimizer=same",
     "train.head_lr=null",
     "train.head_weight_decay=null",
+    "augment.yaw=true",
 ]
 SWEEPS = ["data.train_sweeps=4"]
 LEVELS = ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"]
 SOFT = ["loss.targets=soft", "loss.sigma=1.0"]
 HEAD = ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"]
+NOYAW = ["augment.yaw=false"]
 RECIPES: dict[str, list[str]] = {
     "paper": PAPER,
     "sweeps": PAPER + SWEEPS,
@@ -43,8 +49,11 @@ RECIPES: dict[str, list[str]] = {
     "head": PAPER + HEAD,
     "head-levels": PAPER + HEAD + LEVELS,
     "best": PAPER + SWEEPS + LEVELS + SOFT + HEAD,
+    "noyaw": PAPER + NOYAW,
+    "head-noyaw": PAPER + HEAD + NOYAW,
 }
-FOR_CONTRASTIVE = ("paper", "sweeps")
+FOR_CONTRASTIVE = ("paper", "sweeps", "noyaw")
+VIEW_KEYS = ("data.", "augment.")  # what contrastive training sees changes with these keys
 
 
 def recipe_overrides(name: str) -> list[str]:
@@ -58,9 +67,26 @@ def recipe_overrides(name: str) -> list[str]:
     return list(RECIPES[name])
 
 
-def applies(recipe: str, objective: str) -> bool:
-    """Whether a recipe changes anything for ``objective`` (class-head changes: classification)."""
-    return objective == "classification" or not recipe or recipe in FOR_CONTRASTIVE
+def views(recipe: str) -> dict[str, str]:
+    """The data and augmentation settings of a recipe (the last override of a key wins)."""
+    pairs = (o.split("=", 1) for o in recipe_overrides(recipe))
+    return {k.strip(): v.strip() for k, v in pairs if k.strip().startswith(VIEW_KEYS)}
+
+
+def contrastive_twin(recipe: str) -> str | None:
+    """The recipe contrastive training runs beside classification's ``recipe``: the one of
+    :data:`FOR_CONTRASTIVE` with the same data and augmentation ("" for none; None when no
+    such recipe exists)."""
+    if not recipe:
+        return ""
+    if recipe not in RECIPES:
+        return None
+    return next((r for r in FOR_CONTRASTIVE if views(r) == views(recipe)), None)
+
+
+def for_objective(recipe: str, objective: str) -> str | None:
+    """The recipe ``objective`` runs for a listed ``recipe`` (None: none)."""
+    return recipe if objective == "classification" else contrastive_twin(recipe)
 
 
 def sized(cfg: Config, samples: int) -> Config:
