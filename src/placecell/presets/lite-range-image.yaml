@@ -15,6 +15,7 @@ model:
   normalize: true
 augment:
   decimation: 1
+  yaw: false  # as lite.yaml (measured on PointNet++ only)
 train:
   epochs: 30
   batch_size: 32

@@ -1,5 +1,6 @@
 # A CPU preset: the lite PointNet++ (half widths, 256-d embedding, L2 on), decimation 20, batch 32,
-# two torch threads and one loader worker, the decoders on their own SGD. Otherwise as the paper.
+# two torch threads and one loader worker, the decoders on their own SGD, no yaw rotation. Otherwise
+# as the paper.
 # Run:  placecell train --config lite data.dataroot=worlds/small
 data:
   dataroot: worlds/small
@@ -12,6 +13,10 @@ model:
   normalize: true
 augment:
   decimation: 20
+  # no random yaw rotation of the training views: without it the lite model found 0.18 / 0.13
+  # more of the validation queries at 9 / 18 m after 20 k samples, on every one of 3 seeds
+  # (learning study, `head-noyaw`); contrastive training gained more still
+  yaw: false
 train:
   epochs: 30
   batch_size: 32

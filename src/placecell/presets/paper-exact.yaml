@@ -17,6 +17,7 @@ model:
   head: linear
 augment:
   decimation: 20
+  yaw: true  # the random yaw rotation the presets had before the learning study
 loss:
   neighbour_radius: 1
 train:

@@ -1,7 +1,7 @@
 # The paper's setting (its best row: embedding 512, decimation 20, L2 normalisation on, batch 64),
 # PointNet++ SSG backbone in metres, masked cross-entropy over 1 m cells with the 8 neighbours masked.
-# One change from the learning study: the class decoders train on their own SGD (`paper-exact` keeps
-# the paper's single optimiser).
+# Two changes from the learning study: the class decoders train on their own SGD, and the training
+# views are not rotated (`paper-exact` keeps the single optimiser and the yaw rotation).
 # The paper reports ~40 s per epoch and ~6 h of training on nuScenes (about 540 epochs) on a GPU;
 # it does not state the optimiser, so Adam at 1e-3 with a cosine schedule is our choice.
 # Run:  placecell train --config paper data.dataroot=/path/to/nuscenes
@@ -17,6 +17,10 @@ model:
   head: linear
 augment:
   decimation: 20
+  # no random yaw rotation of the training views: without it the lite model found 0.18 / 0.13
+  # more of the validation queries at 9 / 18 m after 20 k samples, on every one of 3 seeds
+  # (learning study, `head-noyaw`); contrastive training gained more still
+  yaw: false
 loss:
   neighbour_radius: 1
 train:
