@@ -13,10 +13,7 @@ model:
   normalize: true
 augment:
   decimation: 20
-  # no random yaw rotation of the training views: without it the lite model found 0.18 / 0.13
-  # more of the validation queries at 9 / 18 m after 20 k samples, on every one of 3 seeds
-  # (learning study, `head-noyaw`); contrastive training gained more still
-  yaw: false
+  yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
 contrastive:
   positive_radius: 10.0
   negative_radius: 25.0
