@@ -18,7 +18,7 @@ from placecell.errors import ConfigError
 from placecell.studies.compare import plan
 from placecell.studies.compare_measure import SNAPSHOT_EVALS
 from placecell.studies.learn_report import curves, goal_lines, learn_table
-from placecell.studies.recipes import RECIPES, contrastive_twin, recipe_overrides
+from placecell.studies.recipes import RECIPES, contrastive_twin, parse_recipes, recipe_overrides
 from placecell.studies.runner import run_folders
 
 
@@ -29,6 +29,7 @@ def test_plan_gives_contrastive_the_twin_with_the_same_views():
     assert "pointnet2-contrastive-sweeps-seed0" in names
     assert "pointnet2-contrastive-levels-seed0" not in names
     assert len(points) == len(RECIPES) + 3  # contrastive: paper, sweeps, noyaw
+    assert contrastive_twin("best+noyaw") == contrastive_twin("noyaw+best") == "sweeps+noyaw"
     assert contrastive_twin("head") == contrastive_twin("soft") == "paper"
     assert contrastive_twin("best") == "sweeps" and contrastive_twin("head-noyaw") == "noyaw"
     assert contrastive_twin("") == "" and contrastive_twin("magic") is None
@@ -46,6 +47,19 @@ def test_plan_gives_contrastive_the_twin_with_the_same_views():
         assert paper.loss.levels == [] and paper.loss.targets == "mask"
         assert paper.data.train_sweeps == 0 and paper.augment.yaw
     assert not load_config("lite", recipe_overrides("head-noyaw")).augment.yaw
+
+
+def test_recipes_compose_with_plus_and_named_ones_are_their_changes():
+    assert recipe_overrides("head+noyaw") == recipe_overrides("head-noyaw")
+    assert recipe_overrides("head+levels") == recipe_overrides("head-levels")
+    assert recipe_overrides("sweeps+levels+soft+head+head") == recipe_overrides("best")
+    combo = load_config("lite", recipe_overrides("head+levels+noyaw"))
+    assert combo.train.head_optimizer == "sgd" and len(combo.loss.levels) == 2
+    assert not combo.augment.yaw and combo.data.train_sweeps == 0
+    assert parse_recipes(" paper, head+noyaw ,paper") == ["paper", "head+noyaw"]
+    for bad in ("head+magic", " , "):
+        with pytest.raises(ConfigError, match="--recipes"):
+            parse_recipes(bad)
 
 
 def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):

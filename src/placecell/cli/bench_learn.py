@@ -38,7 +38,8 @@ def learn(
     recipes: str = typer.Option(
         "paper,sweeps,levels,soft,head,best",
         "--recipes",
-        help="Recipes, comma-separated: paper, sweeps, levels, soft, head, head-levels, best.",
+        help="Recipes, comma-separated: paper, sweeps, levels, soft, head, noyaw, head-levels, "
+        "best, head-noyaw, or changes joined by '+' (head+levels+noyaw).",
     ),
     encoders: str = typer.Option(
         "pointnet2,range_image", "--encoders", help="Encoders, comma-separated."
@@ -47,7 +48,7 @@ def learn(
         True,
         "--contrastive/--no-contrastive",
         help="Also train contrastive on the same encoders, with the data and augmentation of "
-        "each recipe (its paper, sweeps or noyaw twin).",
+        "each recipe (its changes to the data and augmentation alone).",
     ),
     seeds: int = typer.Option(3, "--seeds", min=1, help="Seeds per recipe."),
     samples: int = typer.Option(
@@ -73,7 +74,7 @@ def learn(
     from placecell.studies import provenance
     from placecell.studies.compare import ENCODERS, parse_names, plan, run_compare
     from placecell.studies.learn_report import write_learn
-    from placecell.studies.recipes import RECIPES
+    from placecell.studies.recipes import parse_recipes
 
     root = study_root(dataroot, world)
     base_seed = load_config(config, overrides or []).train.seed
@@ -82,7 +83,7 @@ def learn(
         parse_names(encoders, ENCODERS, "--encoders"),
         objectives,
         [base_seed + i for i in range(seeds)],
-        parse_names(recipes, list(RECIPES), "--recipes"),
+        parse_recipes(recipes),
     )
     out = out or home() / "runs" / f"learn-{_stamp()}"
     info(f"learning study of {len(points)} runs and Scan Context in [bold]{out}[/bold]")

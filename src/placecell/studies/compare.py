@@ -75,7 +75,7 @@ class ComparePoint:
     encoder: str
     objective: str
     seed: int
-    recipe: str = ""  # a name of placecell.studies.recipes.RECIPES; "" is the config as it is
+    recipe: str = ""  # a recipe of placecell.studies.recipes; "" is the config as it is
 
     @property
     def method(self) -> str:

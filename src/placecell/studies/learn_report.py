@@ -138,9 +138,9 @@ def paper_lines(result: dict[str, Any]) -> list[str]:
 
 
 def goal_lines(result: dict[str, Any]) -> list[str]:
-    """Classification against contrastive on the same views (the recipe's contrastive twin:
-    ``sweeps`` for a recipe with sweeps, ``noyaw`` without the yaw rotation) at every trained
-    budget, per encoder and recipe."""
+    """Classification against contrastive on the same views (the recipe's contrastive twin: its
+    changes to the data and augmentation alone) at every trained budget, per encoder and
+    recipe."""
     by = {m["method"]: m for m in result["methods"] if m["method"] != SCAN_CONTEXT}
     every = result.get("snapshot_samples")
     lines = []

@@ -1,5 +1,8 @@
 """Training recipes of the learning study: the paper's, each sample-efficiency change alone, and
-their combination, as config overrides on one base config.
+any combination of them, as config overrides on one base config.
+
+A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each undone by
+``paper`` and applied on top of it in the order written:
 
 * ``paper`` — the paper's recipe on the preset's encoder: every change below undone, whatever
   the preset's defaults (``PAPER``), so the study means the same when the defaults move;
@@ -8,16 +11,16 @@ their combination, as config overrides on one base config.
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
 * ``head`` — the decoders on their own SGD with momentum at lr 1.0 and weight decay 5e-4, as
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
-* ``head-levels`` — the two that need no sweeps and helped most alone, together: for data
-  without sweeps (KITTI, Oxford, a folder of scans, a world simulated without them);
-* ``best`` — all of them;
-* ``noyaw`` — no random yaw rotation of the training views (``augment.yaw=false``);
-* ``head-noyaw`` — ``head`` without the yaw rotation.
+* ``noyaw`` — no random yaw rotation of the training views (``augment.yaw=false``).
+
+Some combinations have names of their own (``NAMED``), which earlier studies' run folders carry:
+``head-levels`` (the two that need no sweeps, for KITTI, Oxford or a folder of scans), ``best``
+(sweeps, levels, soft and head) and ``head-noyaw``.
 
 Contrastive training has no class head, so the head changes mean nothing to it: each recipe's
-contrastive twin (:func:`contrastive_twin`) is the recipe that sees the same data and
-augmentation — ``paper``, ``sweeps`` or ``noyaw`` — so that classification is always compared
-with contrastive training on the same views.
+contrastive twin (:func:`contrastive_twin`) keeps only the changes to the data and augmentation
+— ``paper``, ``sweeps``, ``noyaw`` or ``sweeps+noyaw`` — so that classification is always
+compared with contrastive training on the same views.
 """
 
 from __future__ import annotations
@@ -36,52 +39,66 @@ PAPER = [
     "train.head_weight_decay=null",
     "augment.yaw=true",
 ]
-SWEEPS = ["data.train_sweeps=4"]
-LEVELS = ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"]
-SOFT = ["loss.targets=soft", "loss.sigma=1.0"]
-HEAD = ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"]
-NOYAW = ["augment.yaw=false"]
-RECIPES: dict[str, list[str]] = {
-    "paper": PAPER,
-    "sweeps": PAPER + SWEEPS,
-    "levels": PAPER + LEVELS,
-    "soft": PAPER + SOFT,
-    "head": PAPER + HEAD,
-    "head-levels": PAPER + HEAD + LEVELS,
-    "best": PAPER + SWEEPS + LEVELS + SOFT + HEAD,
-    "noyaw": PAPER + NOYAW,
-    "head-noyaw": PAPER + HEAD + NOYAW,
+CHANGES: dict[str, list[str]] = {
+    "sweeps": ["data.train_sweeps=4"],
+    "levels": ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"],
+    "soft": ["loss.targets=soft", "loss.sigma=1.0"],
+    "head": ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"],
+    "noyaw": ["augment.yaw=false"],
 }
-FOR_CONTRASTIVE = ("paper", "sweeps", "noyaw")
+NAMED: dict[str, tuple[str, ...]] = {
+    "paper": (),
+    "head-levels": ("head", "levels"),
+    "best": ("sweeps", "levels", "soft", "head"),
+    "head-noyaw": ("head", "noyaw"),
+}
+RECIPES = ["paper", *CHANGES, *[n for n in NAMED if n != "paper"]]  # the names --recipes lists
 VIEW_KEYS = ("data.", "augment.")  # what contrastive training sees changes with these keys
+VIEWS = [c for c, o in CHANGES.items() if all(x.startswith(VIEW_KEYS) for x in o)]
+
+
+def changes(recipe: str) -> list[str]:
+    """The changes of ``recipe`` in the order written, each once; a ConfigError names an
+    unknown part."""
+    out: list[str] = []
+    for part in (p.strip() for p in recipe.split("+")):
+        if part not in CHANGES and part not in NAMED:
+            raise ConfigError(
+                "--recipes",
+                f"unknown recipe {part!r} in {recipe!r}",
+                f"choose from {', '.join(RECIPES)}, or join changes with '+'",
+            )
+        out += NAMED.get(part, (part,))
+    return list(dict.fromkeys(out))
 
 
 def recipe_overrides(name: str) -> list[str]:
-    """The overrides of recipe ``name`` ("" is none); a ConfigError names an unknown one."""
+    """The overrides of recipe ``name`` ("" is none): the paper's, then each change's."""
     if not name:
         return []
-    if name not in RECIPES:
-        raise ConfigError(
-            "--recipes", f"unknown recipe {name!r}", f"choose from {', '.join(RECIPES)}"
-        )
-    return list(RECIPES[name])
+    return PAPER + [o for c in changes(name) for o in CHANGES[c]]
 
 
-def views(recipe: str) -> dict[str, str]:
-    """The data and augmentation settings of a recipe (the last override of a key wins)."""
-    pairs = (o.split("=", 1) for o in recipe_overrides(recipe))
-    return {k.strip(): v.strip() for k, v in pairs if k.strip().startswith(VIEW_KEYS)}
+def parse_recipes(text: str) -> list[str]:
+    """``"paper,head+noyaw"`` → the list, each recipe checked (a ConfigError names it)."""
+    names = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+    if not names:
+        raise ConfigError("--recipes", "empty list", f"choose from {', '.join(RECIPES)}")
+    for name in names:
+        changes(name)
+    return names
 
 
 def contrastive_twin(recipe: str) -> str | None:
-    """The recipe contrastive training runs beside classification's ``recipe``: the one of
-    :data:`FOR_CONTRASTIVE` with the same data and augmentation ("" for none; None when no
-    such recipe exists)."""
+    """The recipe contrastive training runs beside classification's ``recipe``: its changes to
+    the data and augmentation alone, ``paper`` if none ("" for ""; None for an unknown recipe)."""
     if not recipe:
         return ""
-    if recipe not in RECIPES:
+    try:
+        mine = changes(recipe)
+    except ConfigError:
         return None
-    return next((r for r in FOR_CONTRASTIVE if views(r) == views(recipe)), None)
+    return "+".join(c for c in VIEWS if c in mine) or "paper"
 
 
 def for_objective(recipe: str, objective: str) -> str | None:
