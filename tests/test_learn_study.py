@@ -75,7 +75,7 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
             "--config",
             str(preset_dir() / "lite.yaml"),
             "--recipes",
-            "paper,best",
+            "paper,best+noyaw",
             "--encoders",
             "pointnet2",
             "--seeds",
@@ -94,9 +94,9 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     methods = {m["method"]: m for m in result["methods"]}
     assert set(methods) == {
         "pointnet2-classification-paper",
-        "pointnet2-classification-best",
+        "pointnet2-classification-best+noyaw",
         "pointnet2-contrastive-paper",
-        "pointnet2-contrastive-sweeps",  # best's twin: the same sweeps
+        "pointnet2-contrastive-sweeps+noyaw",  # the twin: the same sweeps, no yaw rotation
         "scan-context",
     }
     for name, m in methods.items():
@@ -107,9 +107,9 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
         run = Path(run_folders(out, f"{name}-seed0")[0])
         snap = json.loads((run / SNAPSHOT_EVALS / "step-0000004.json").read_text())
         assert curves(m, "9")[32] == [snap["recall@1"]["9"]]
-    best_run = Path(run_folders(out, "pointnet2-classification-best-seed0")[0])
+    best_run = Path(run_folders(out, "pointnet2-classification-best+noyaw-seed0")[0])
     cfg = load_config(best_run / "config.yaml")
-    assert cfg.data.train_sweeps == 4 and cfg.train.epochs == 1
+    assert cfg.data.train_sweeps == 4 and cfg.train.epochs == 1 and not cfg.augment.yaw
     metrics = json.loads((best_run / "metrics.json").read_text())
     assert metrics["listing_problems"]["sweeps"]["drawn"] > 0
     columns, rows = learn_table(result)
@@ -132,7 +132,7 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     # the goal compares trained models: the untrained point is not a budget
     goals = goal_lines(result)
     assert len(goals) == 4 and all(line.endswith("of 3 budgets") for line in goals)
-    assert any("best against pointnet2-contrastive-sweeps" in line for line in goals)
+    assert any("best+noyaw against pointnet2-contrastive-sweeps+noyaw" in line for line in goals)
     md = (out / "learn.md").read_text()
     assert "scan-context" in md and "Command: `" in md and "Machine: " in md
     assert (out / "learn_curves.png").stat().st_size > 10_000

@@ -252,10 +252,11 @@ class EvalConfig(_Section):
 
 
 class RunConfig(_Section):
-    """Where results go: ``<runs_dir>/<name>-<timestamp>/``."""
+    """Where results go: ``<runs_dir>/<name>-<timestamp>/``. The name is a plain file name;
+    ``+`` is allowed for the learning study's combined recipes (``head+levels``)."""
 
     runs_dir: Path = Path("runs")
-    name: str = Field("train", pattern=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field("train", pattern=r"^[A-Za-z0-9_.+-]+$")
 
 
 class Config(_Section):
