@@ -15,6 +15,10 @@ model:
 augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
+loss:
+  levels:  # 4 m and 16 m cells beside the 1 m ones, as lite.yaml (learning study)
+    - {cell_size: 4, weight: 0.5}
+    - {cell_size: 16, weight: 0.25}
 train:
   epochs: 3
   batch_size: 32

@@ -1,6 +1,6 @@
 # A CPU preset: the lite PointNet++ (half widths, 256-d embedding, L2 on), decimation 20, batch 32,
-# two torch threads and one loader worker, the decoders on their own SGD, no yaw rotation. Otherwise
-# as the paper.
+# two torch threads and one loader worker, the decoders on their own SGD, 4 m and 16 m cells beside
+# the 1 m ones, no yaw rotation. Otherwise as the paper.
 # Run:  placecell train --config lite data.dataroot=worlds/small
 data:
   dataroot: worlds/small
@@ -17,6 +17,13 @@ augment:
   # more of the validation queries at 9 / 18 m after 20 k samples, on every one of 3 seeds
   # (learning study, `head-noyaw`); contrastive training gained more still
   yaw: false
+loss:
+  # 4 m and 16 m cells beside the 1 m ones, each with its own decoder on the one embedding: a
+  # coarse cell holds scans of several dates, so the encoder is pulled towards what they share
+  # (learning study, `head+levels+noyaw`: ahead of `head-noyaw` on 3 of 3 seeds)
+  levels:
+    - {cell_size: 4, weight: 0.5}
+    - {cell_size: 16, weight: 0.25}
 train:
   epochs: 30
   batch_size: 32
