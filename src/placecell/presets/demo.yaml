@@ -15,10 +15,8 @@ model:
 augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
-loss:
-  levels:  # 4 m and 16 m cells beside the 1 m ones, as lite.yaml (learning study)
-    - {cell_size: 4, weight: 0.5}
-    - {cell_size: 16, weight: 0.25}
+# No 4 m and 16 m levels, unlike lite.yaml: at this budget they do not help (learning study, "At
+# the demo's budget": 0.532 / 0.585 against 0.540 / 0.585 at 9 / 18 m after 8 k samples, 3 seeds).
 train:
   epochs: 3
   batch_size: 32
