@@ -78,7 +78,7 @@ def test_soft_targets_with_a_tiny_sigma_are_the_plain_cross_entropy():
 def test_levels_add_their_weighted_losses():
     recs = _records()
     fine = ClassSpace.from_records(recs, 1.0)
-    base = load_config("lite", ["model.embedding_dim=16"])
+    base = load_config("lite", ["model.embedding_dim=16", "loss.levels=[]"])
     with_levels = load_config(
         "lite",
         ["model.embedding_dim=16", "loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16}]"],
