@@ -149,8 +149,7 @@ def test_porous_crowns_let_some_rays_through():
         r = np.linalg.norm(pts[:, :3], axis=1)
         ranges.append(r)
     behind = [int(np.sum(r > 18.0)) for r in ranges]
-    at_crown = [int(np.sum((r > 5.5) & (r < 10.5))) for r in ranges]
-    assert behind[1] > behind[0] and at_crown[1] < at_crown[0]
+    assert behind[1] > behind[0]  # how many: test_a_crown_passes_its_transmission
     assert 0.2 < MATERIALS[LEAVES[0.25]].transmission ** 2 < 0.3
 
 
@@ -276,3 +275,59 @@ def test_the_revisit_parameters_reach_the_drive_plans():
         moved = plans()
     assert base.shape != moved.shape or not np.allclose(base, moved)
     assert np.array_equal(base, plans())  # the patch is undone
+
+
+def test_a_crown_passes_its_transmission():
+    """A crown of transmission T stops 1 - T of the rays that reach it: each of its two faces
+    passes sqrt(T), and a ray stopped on one face stays stopped (it is not drawn again)."""
+    wall = box((20.0, 0.0), 0.0, (0.5, 30.0, 8.0), 0.0, ASPHALT)
+    for t, mid in LEAVES.items():
+        crown = ellipsoid((8.0, 0.0, 2.0), (2.0, 2.0, 2.0), mid, rings=8, segments=16)
+        rc = Raycaster(Mesh.merge([crown, wall]))
+        at_crown = [
+            int(np.sum(np.linalg.norm(HDL32E(porous=p).sweep(rc, _level(), g)[:, :3], axis=1) < 14))
+            for p, g in ((False, np.random.default_rng(0)), (True, np.random.default_rng(0)))
+        ]
+        assert abs(1 - at_crown[1] / at_crown[0] - t) < 0.05, (t, at_crown)
+
+
+def test_scaffold_netting_lets_half_the_rays_through():
+    """A netting sheet before a wall: with porosity about NETTING_PASS of the rays that hit it
+    without porosity go on to the wall."""
+    from placecell.sim.meshes import NETTING, NETTING_PASS
+
+    net = box((8.0, 0.0), 0.0, (0.03, 30.0, 8.0), 0.0, NETTING)
+    wall = box((20.0, 0.0), 0.0, (0.5, 30.0, 8.0), 0.0, ASPHALT)
+    rc = Raycaster(Mesh.merge([net, wall]))
+    at_net = []
+    for porous in (False, True):
+        pts = HDL32E(porous=porous).sweep(rc, _level(), np.random.default_rng(0))
+        at_net.append(int(np.sum(np.linalg.norm(pts[:, :3], axis=1) < 14.0)))
+    assert at_net[0] > 1000
+    assert abs(1 - at_net[1] / at_net[0] - NETTING_PASS) < 0.1, at_net
+
+
+def test_scaffolds_come_and_go_with_the_works():
+    """A scaffold is up on its own dates over a standing building, with the works effect only;
+    the episodes cover about SCAFFOLD_SHARE of the buildings on a date."""
+    from unittest import mock
+
+    from placecell.sim import works as works_module
+    from placecell.sim.meshes import NETTING
+
+    small = get_profile("small").maps[BOS]
+    with mock.patch.object(works_module, "SCAFFOLD_SHARE", 0.5):
+        w = World(BOS, small, 0, STREET)
+        frac = np.linspace(0.0, 1.0, 5)
+        days = frac * (w.span_days - 1.0)
+        standing = [w.buildings.standing(f) for f in frac]
+        up = [
+            sum(1 for i, s, e in w.works.scaffolds if s <= d < e and standing[k][i])
+            for k, d in enumerate(days)
+        ]
+        assert 0.3 < np.mean(up) / len(w.buildings.placed) < 0.7, up
+        k = int(np.argmax(up))
+        mesh, _ = w.works.on(float(days[k]), w.rng("furniture", 0), furniture=False)
+        assert NETTING in np.unique(mesh.material)
+        off, _ = w.works.on(float(days[k]), w.rng("furniture", 0), False, False)
+        assert off.n_faces == 0

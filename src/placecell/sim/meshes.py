@@ -51,6 +51,7 @@ __all__ = [
     "FENCE",
     "LEAVES",
     "PLASTIC",
+    "NETTING",
 ]
 
 
@@ -91,6 +92,10 @@ class Material:
 # Porous foliage: a crown lets a share T of the rays through (two surfaces, each sqrt(T)).
 LEAVES: dict[float, int] = {t: 18 + k for k, t in enumerate((0.15, 0.25, 0.45, 0.6, 0.75))}
 PLASTIC = 23
+# Scaffold debris netting: a sheet that lets NETTING_PASS of the rays through (two faces, each
+# passing the square root, as the crowns).
+NETTING = 24
+NETTING_PASS = 0.5
 
 # Reflectivities at 905 nm, roughly as published for automotive LiDAR targets.
 MATERIALS: dict[int, Material] = {
@@ -117,6 +122,7 @@ MATERIALS: dict[int, Material] = {
         for t, mid in LEAVES.items()
     },
     PLASTIC: Material("plastic", 0.40),
+    NETTING: Material("netting", 0.30, transmission=float(np.sqrt(NETTING_PASS))),
 }
 
 

@@ -186,7 +186,8 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
         ],
     ),
     "construction": (
-        "works zones with traffic cones and barriers that come and go between dates",
+        "works zones with traffic cones and barriers, and façade scaffolds, that come and go "
+        "between dates",
         [
             (
                 "objects per keyframe within 50 m",
@@ -197,6 +198,17 @@ SOURCES: dict[str, tuple[str, list[tuple[str, str, str]]]] = {
                 "zone lifetime",
                 "2-10 weeks",
                 "chosen: typical utility street works permits run weeks",
+            ),
+            (
+                "façade scaffolds",
+                "0.8 % of buildings at any time, each up 100-900 days (mean 500)",
+                "New York's 'Get Sheds Down' plan (2023): over 9,000 sidewalk sheds, up 500 days "
+                "on average, among about 1.08 M buildings (NYC PLUTO)",
+            ),
+            (
+                "scaffold debris netting",
+                "passes 0.5 of the rays",
+                "chosen: knitted netting is sold by shade factor, 50 % a common grade",
             ),
         ],
     ),

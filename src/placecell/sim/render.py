@@ -100,7 +100,9 @@ class DateSensor:
         realism = world.realism
         self.caster = Raycaster(world.static_mesh(date_index))
         self.sensor = HDL32E(
-            n_azimuth=n_azimuth, porous=realism.vegetation, ego_body=realism.ego_body
+            n_azimuth=n_azimuth,
+            porous=realism.vegetation or realism.construction,
+            ego_body=realism.ego_body,
         )
         draw = world.rng("wet", date_index).random()
         self.wet = realism.wet_roads and bool(draw < wet_share(world))

@@ -315,8 +315,12 @@ class HDL32E:
         surfaces; the arrays are updated in place with the surface each ray finally returns.
         ``dirs_map`` (float64) places the new starts; ``dirs32`` is the same, cast."""
         base = np.broadcast_to(origin, dirs_map.shape) if starts is None else starts
+        through = np.arange(len(rng_hit))  # pass k tests only the rays that passed pass k - 1
         for k in range(self.max_passes):
-            through = np.flatnonzero(np.isfinite(rng_hit) & (u_pass[k] < _TRANSMISSION[material]))
+            open_ = np.isfinite(rng_hit[through]) & (
+                u_pass[k, through] < _TRANSMISSION[material[through]]
+            )
+            through = through[open_]
             if not len(through):
                 return
             step = rng_hit[through] + 0.02

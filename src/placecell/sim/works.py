@@ -1,11 +1,18 @@
 """Things along the kerb that come and go between dates: street works (traffic cones on the road
-edge, concrete barriers on the sidewalk) and movable furniture (bins, sandwich boards).
+edge, concrete barriers on the sidewalk), façade scaffolds and movable furniture (bins,
+sandwich boards).
 
 Works zones are planned once per map, each on one side of a road for 2-10 weeks; a date shows
 the zones open that day. Their density is set so that a keyframe sees about as many barriers
 and cones within 50 m as a nuScenes keyframe does (4.5 and 2.9). Furniture stands on fixed
 spots every 25 m of kerb; each spot holds a bin or a board on half of the dates, never twice in
 quite the same place. Cones, barriers and bins are annotated (``movable_object.*``).
+
+A scaffold covers a standing building's whole frontage, up to its roof, for months: steel
+standards every 2.5 m in two rows, a boarded platform every 2 m of height and debris netting on
+the outside that lets half of the rays through (porous, like the tree crowns). As New York
+counts them, about 0.8 % of buildings stand behind one at any time, each for about 500 days.
+It is static clutter in nuScenes' terms (``static.other``), not annotated.
 
 >>> from placecell.sim.profiles import get_profile
 >>> from placecell.sim.world import World
@@ -19,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from placecell.sim.meshes import Mesh
+from placecell.sim.meshes import METAL, NETTING, WOOD, Mesh
 from placecell.sim.props import (
     BARRIER,
     BARRIER_SIZE,
@@ -31,6 +38,7 @@ from placecell.sim.props import (
     AgentBox,
     instances,
 )
+from placecell.sim.props import boxes as part_boxes
 from placecell.sim.roads import arclength, point_at, tangents
 from placecell.sim.street import KERB
 
@@ -42,6 +50,9 @@ ZONE_DAYS = (14.0, 70.0)
 CONE_SPACING, BARRIER_SPACING = 4.0, 2.0
 FURNITURE_SPACING, FURNITURE_PRESENT = 25.0, 0.5
 WORKS_AGENT, FURNITURE_AGENT = 2_000_000, 3_000_000
+SCAFFOLD_SHARE = 0.008  # buildings behind a scaffold at any time (9,000 sheds, ~1.08 M buildings)
+SCAFFOLD_DAYS = (100.0, 900.0)  # up for 500 days on average
+BAY, LIFT = 2.5, 2.0  # m between standards along the façade, between platforms
 
 
 class Works:
@@ -66,6 +77,8 @@ class Works:
             days = float(rng.uniform(*ZONE_DAYS))
             self.zones.append((ri, float(rng.choice([-1.0, 1.0])), s0, length, start, start + days))
         self.spots = self._furniture_spots(rng)
+        self.scaffolds = self._scaffolds(world.rng("scaffolds"))
+        self._scaffold_meshes: dict[int, Mesh] = {}
 
     def _trimmed(self, ri: int) -> np.ndarray:
         net = self.world.network
@@ -84,6 +97,35 @@ class Works:
         idx = np.minimum(np.searchsorted(cum, s), len(cum) - 1)
         xy = point_at(line, s, cum) + side * offset * np.stack([-t[idx, 1], t[idx, 0]], 1)
         return xy, np.arctan2(t[idx, 1], t[idx, 0])
+
+    def _scaffolds(self, rng: np.random.Generator) -> list[tuple[int, float, float]]:
+        """(building, first day, last day) of each scaffold episode that overlaps the dates: an
+        episode starts on a uniform day, so the share up on any date is SCAFFOLD_SHARE."""
+        span, mean_days = self.world.span_days, 0.5 * sum(SCAFFOLD_DAYS)
+        chance = SCAFFOLD_SHARE * (span + mean_days) / mean_days
+        out = []
+        for i in np.flatnonzero(rng.random(len(self.world.buildings.placed)) < chance):
+            start = float(rng.uniform(-mean_days, span))
+            out.append((int(i), start, start + float(rng.uniform(*SCAFFOLD_DAYS))))
+        return out
+
+    def _scaffold(self, design: int) -> Mesh:
+        """A scaffold over the frontage of ``design``, in the building's frame (façade at y=0,
+        the street towards -y)."""
+        if design not in self._scaffold_meshes:
+            d = self.world.buildings.designs[design]
+            top, half = max(p[5] for p in d.parts), d.width / 2
+            parts = [
+                (x - 0.025, x + 0.025, y - 0.025, y + 0.025, 0.0, top, METAL)
+                for x in np.linspace(-half, half, int(np.ceil(d.width / BAY)) + 1)
+                for y in (-0.35, -1.35)
+            ]
+            parts += [
+                (-half, half, -1.35, -0.35, z - 0.05, z, WOOD) for z in np.arange(LIFT, top, LIFT)
+            ]
+            parts.append((-half, half, -1.48, -1.45, 0.0, top, NETTING))
+            self._scaffold_meshes[design] = part_boxes(np.array(parts))
+        return self._scaffold_meshes[design]
 
     def _furniture_spots(self, rng: np.random.Generator) -> list[tuple[int, float, float, float]]:
         net = self.world.network
@@ -141,6 +183,12 @@ class Works:
                     )
                     for i in range(len(xy))
                 ]
+        if construction:
+            placed, frac = self.world.buildings.placed, day / world.span_days
+            for i, start, end in self.scaffolds:
+                b = placed[i]
+                if start <= day < end and b.born <= frac < b.gone:
+                    parts.append(instances(self._scaffold(b.design), b.xyz, np.array([b.yaw])))
         if not furniture:
             return Mesh.merge(parts), boxes
         present = rng.random(len(self.spots)) < FURNITURE_PRESENT
