@@ -210,6 +210,22 @@ def test_existing_folders(street_world, tmp_path):
     assert (foreign / "notes.txt").read_text() == "mine"
 
 
+def test_a_world_of_another_revision_is_reused_with_a_warning(micro, tmp_path, capsys):
+    """An older simulator's world may be large: it is kept, and the warning says how to get
+    the current one."""
+    from placecell.sim.simulate import REVISION
+
+    root = simulate(micro, seed=1, out=tmp_path / "w")
+    marker = read_marker(root)
+    assert marker["revision"] == REVISION
+    del marker["revision"]  # as the worlds of revision 1 were written
+    (root / MARKER).write_text(json.dumps(marker))
+    capsys.readouterr()
+    assert simulate(micro, seed=1, out=root) == root
+    said = " ".join(capsys.readouterr().err.split())
+    assert f"revision 1, not the current {REVISION}" in said and "Delete the folder" in said
+
+
 def test_half_written_world_is_redone(micro, tmp_path):
     root = simulate(micro, seed=1, out=tmp_path / "w")
     marker = read_marker(root)

@@ -41,7 +41,12 @@ from placecell.sim.realism import EFFECTS, Realism
 from placecell.sim.render import MAX_SWEEPS, SPARSE, LogResult, render_log
 from placecell.sim.world import World, rng_for
 
-__all__ = ["simulate", "MARKER", "read_marker"]
+__all__ = ["simulate", "MARKER", "read_marker", "REVISION"]
+
+# Bumped whenever the same profile, seed and effects start to give other bytes; a world of
+# another revision is still reused (it may be large), with a warning. 2: crowns pass their
+# sourced transmission, façade scaffolds.
+REVISION = 2
 
 MARKER = "simulated.json"
 OURS = ("samples", "sweeps", "maps", "v1.0-trainval", "v1.0-test", "README.md", MARKER)
@@ -76,6 +81,12 @@ def _prepare(root: Path, profile: str, seed: int, sweeps: int, realism: Realism)
         realism,
     )
     if same and marker.get("status") == "complete":
+        if marker.get("revision", 1) != REVISION:
+            warn(
+                f"{root}: simulated by simulator revision {marker.get('revision', 1)}, not the "
+                f"current {REVISION}; reusing it as it is. Delete the folder (or pick another "
+                "--out) to simulate the current world"
+            )
         return True
     if not same:
         raise DataError(
@@ -310,6 +321,7 @@ def simulate(
     marker = {
         "simulator": "placecell simulate",
         "version": __version__,
+        "revision": REVISION,
         "profile": prof.name,
         "seed": int(seed),
         "sweeps": sweeps,
