@@ -24,22 +24,13 @@ the autoplace protocol, and deleted. Resumable: a seed and point whose scores ar
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import json
-import shutil
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 from unittest import mock
 
-from placecell.console import print_table
-from placecell.runs import atomic_write_text
+import sensitivity
 from placecell.sim import street, traffic, works
-from placecell.sim.simulate import simulate
-from placecell.studies import provenance
-from placecell.studies.realism import score_world
-from placecell.tables import markdown_table
 
 
 def _scaled(scale: float) -> dict[str, tuple[int, ...]]:
@@ -103,8 +94,8 @@ def row(v: dict) -> list[float]:
     ]
 
 
-def fmt(v: list[float]) -> list[str]:
-    return [f"{v[0]:.1f}", f"{v[1]:.2f}", *(f"{x:.3f}" for x in v[2:])]
+def fmt(v: list[float | None]) -> list[str]:
+    return sensitivity.fmt(v, [1, 2, 3, 3, 3])
 
 
 def table(done: dict, seeds: list[int], grid: list[str]) -> list[list[str]]:
@@ -114,51 +105,31 @@ def table(done: dict, seeds: list[int], grid: list[str]) -> list[list[str]]:
         values = [row(done[f"{s}:{point}"]) for s in seeds]
         rows += [[str(s), point, *fmt(v)] for s, v in zip(seeds, values)]
         if len(seeds) > 1:
-            rows.append(["mean", point, *fmt([sum(c) / len(c) for c in zip(*values)])])
+            rows.append(["mean", point, *fmt(sensitivity.mean(values))])
     return rows
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="small")
-    ap.add_argument("--seeds", default="0")
-    ap.add_argument(
-        "--grid",
-        default="street,traffic=2,traffic=4,parked=0.95,works=4,escort=1,traffic=2+parked=0.95",
+    args = sensitivity.arguments(
+        __doc__,
+        "street,traffic=2,traffic=4,parked=0.95,works=4,escort=1,traffic=2+parked=0.95",
+        "runs/change",
     )
-    ap.add_argument("--out", type=Path, default=Path("runs/change"))
-    ap.add_argument("--markdown", type=Path)
-    args = ap.parse_args()
-    seeds, grid = [int(s) for s in args.seeds.split(",")], args.grid.split(",")
+    seeds, grid = args.seeds, args.grid.split(",")
     points = {p: parse_point(p) for p in grid}  # every point checked before the first world
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "change.json"
-    done = json.loads(path.read_text()) if path.is_file() else {}
-    for seed in seeds:
-        for point, knobs in points.items():
-            key = f"{seed}:{point}"
-            if key in done:
-                continue
-            name = f"{args.profile}-seed{seed}-{point.replace('+', '-').replace('=', '')}"
-            root = args.out / "worlds" / name
-            with patched(knobs):
-                simulate(args.profile, seed, root, workers=1)
-            done[key] = {"seed": seed, "knobs": knobs, **score_world(root, args.out / name)}
-            shutil.rmtree(root)
-            atomic_write_text(path, json.dumps(done, indent=2, sort_keys=True) + "\n")
-
-    rows = table(done, seeds, grid)
-    print_table(f"change between dates against Scan Context ({args.profile})", COLUMNS, rows)
-    if args.markdown:
-        machine = provenance.describe(provenance.machine())
-        lines = [
-            f"Command: `python bench/bench_change.py --profile {args.profile} --seeds "
-            f"{args.seeds} --grid {args.grid}`; machine: {machine}.",
-            "",
-            *markdown_table(COLUMNS, rows),
-            "",
-        ]
-        atomic_write_text(args.markdown, "\n".join(lines))
+    jobs = [
+        (
+            f"{seed}:{point}",
+            f"{args.profile}-seed{seed}-{point.replace('+', '-').replace('=', '')}",
+            lambda knobs=knobs: patched(knobs),
+            {"seed": seed, "knobs": knobs},
+        )
+        for seed in seeds
+        for point, knobs in points.items()
+    ]
+    done = sensitivity.sweep(args.out, "change", args.profile, jobs)
+    title = f"change between dates against Scan Context ({args.profile})"
+    sensitivity.publish(title, COLUMNS, table(done, seeds, grid), args)
 
 
 if __name__ == "__main__":

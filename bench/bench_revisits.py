@@ -19,19 +19,12 @@ the mean over seeds of each point. Resumable: a seed and point whose scores are 
 
 from __future__ import annotations
 
-import argparse
-import json
-import shutil
-from pathlib import Path
+import contextlib
+from collections.abc import Iterator
 from unittest import mock
 
-from placecell.console import print_table
-from placecell.runs import atomic_write_text
+import sensitivity
 from placecell.sim import drives
-from placecell.sim.simulate import simulate
-from placecell.studies import provenance
-from placecell.studies.realism import score_world
-from placecell.tables import markdown_table
 
 
 def parse_grid(text: str) -> list[tuple[float, float]]:
@@ -40,6 +33,16 @@ def parse_grid(text: str) -> list[tuple[float, float]]:
         lane, reverse = (float(v) for v in item.split(":"))
         points.append((lane, reverse))
     return points
+
+
+@contextlib.contextmanager
+def revisits(lane: float, reverse: float) -> Iterator[None]:
+    """The drives' two revisit constants set while entered."""
+    with (
+        mock.patch.object(drives, "REVISIT_SAME_LANE", lane),
+        mock.patch.object(drives, "REVISIT_REVERSE", reverse),
+    ):
+        yield
 
 
 def share(revisits: list[dict], offset: str, direction: str) -> float:
@@ -80,56 +83,32 @@ def table(done: dict, seeds: list[int], grid: list[tuple[float, float]]) -> list
         for s, v in zip(seeds, values):
             rows.append([str(s), f"{lane:g}", f"{reverse:g}", *fmt(v)])
         if len(seeds) > 1:
-            mean = [sum(col) / len(col) for col in zip(*values)]
-            rows.append(["mean", f"{lane:g}", f"{reverse:g}", *fmt(mean)])
+            rows.append(["mean", f"{lane:g}", f"{reverse:g}", *fmt(sensitivity.mean(values))])
     return rows
 
 
-def fmt(v: list[float]) -> list[str]:
-    return [*(f"{x:.2f}" for x in v[:3]), *(f"{x:.3f}" for x in v[3:])]
+def fmt(v: list[float | None]) -> list[str]:
+    return sensitivity.fmt(v, [2, 2, 2, 3, 3])
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="small")
-    ap.add_argument("--seeds", default="0")
-    ap.add_argument("--grid", default="0.6:0.5,0.3:0.5,0.0:0.5,0.0:1.0,0.0:2.0")
-    ap.add_argument("--out", type=Path, default=Path("runs/revisits"))
-    ap.add_argument("--markdown", type=Path)
-    args = ap.parse_args()
-    seeds, grid = [int(s) for s in args.seeds.split(",")], parse_grid(args.grid)
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "revisits.json"
-    done = json.loads(path.read_text()) if path.is_file() else {}
-    for seed in seeds:
-        for lane, reverse in grid:
-            key = f"{seed}:{lane:g}:{reverse:g}"
-            if key in done:
-                continue
-            name = f"{args.profile}-seed{seed}-lane{lane:g}-reverse{reverse:g}"
-            root = args.out / "worlds" / name
-            with (
-                mock.patch.object(drives, "REVISIT_SAME_LANE", lane),
-                mock.patch.object(drives, "REVISIT_REVERSE", reverse),
-            ):
-                simulate(args.profile, seed, root, workers=1)
-            scores = score_world(root, args.out / name)
-            done[key] = {"seed": seed, "same_lane": lane, "reverse": reverse, **scores}
-            shutil.rmtree(root)
-            atomic_write_text(path, json.dumps(done, indent=2, sort_keys=True) + "\n")
-
-    rows = table(done, seeds, grid)
-    print_table(f"revisit geometry against Scan Context ({args.profile})", COLUMNS, rows)
-    if args.markdown:
-        machine = provenance.describe(provenance.machine())
-        lines = [
-            f"Command: `python bench/bench_revisits.py --profile {args.profile} --seeds "
-            f"{args.seeds} --grid {args.grid}`; machine: {machine}.",
-            "",
-            *markdown_table(COLUMNS, rows),
-            "",
-        ]
-        atomic_write_text(args.markdown, "\n".join(lines))
+    args = sensitivity.arguments(
+        __doc__, "0.6:0.5,0.3:0.5,0.0:0.5,0.0:1.0,0.0:2.0", "runs/revisits"
+    )
+    seeds, grid = args.seeds, parse_grid(args.grid)
+    jobs = [
+        (
+            f"{seed}:{lane:g}:{reverse:g}",
+            f"{args.profile}-seed{seed}-lane{lane:g}-reverse{reverse:g}",
+            lambda lane=lane, reverse=reverse: revisits(lane, reverse),
+            {"seed": seed, "same_lane": lane, "reverse": reverse},
+        )
+        for seed in seeds
+        for lane, reverse in grid
+    ]
+    done = sensitivity.sweep(args.out, "revisits", args.profile, jobs)
+    title = f"revisit geometry against Scan Context ({args.profile})"
+    sensitivity.publish(title, COLUMNS, table(done, seeds, grid), args)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ sweep whose knobs did not reach the world would score the calibrated world over 
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,9 @@ from placecell.sim.realism import Realism
 from placecell.sim.traffic import SceneTraffic
 from placecell.sim.world import World
 
-_PATH = Path(__file__).resolve().parents[1] / "bench" / "bench_change.py"
+_BENCH = Path(__file__).resolve().parents[1] / "bench"
+sys.path.insert(0, str(_BENCH))  # as `python bench/bench_change.py` has it: its helpers beside it
+_PATH = _BENCH / "bench_change.py"
 _SPEC = importlib.util.spec_from_file_location("bench_change", _PATH)
 assert _SPEC and _SPEC.loader
 bench_change = importlib.util.module_from_spec(_SPEC)
@@ -42,3 +45,22 @@ def test_the_knobs_reach_the_traffic_and_are_undone():
         assert traffic.STREET_DENSITY["paved"] == tuple(3 * n for n in density["paved"])
         assert agents() > 2 * base
     assert (agents(), works.ZONES_PER_KM, traffic.STREET_DENSITY) == (base, zones, density)
+
+
+@pytest.mark.slow
+def test_the_sweep_scores_resumes_and_writes_its_table(tmp_path):
+    """End to end on the tiny world: one point scored, the world deleted, the table written
+    with its command; a second run finds the point done and simulates nothing."""
+    import subprocess
+
+    out, md = tmp_path / "chg", tmp_path / "change.md"
+    cmd = [sys.executable, str(_PATH), "--profile", "tiny", "--grid", "traffic=2"]
+    cmd += ["--out", str(out), "--markdown", str(md)]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
+    text = md.read_text()
+    assert "--profile tiny --seeds 0 --grid traffic=2" in text and "| 0 | traffic=2 |" in text
+    assert not any((out / "worlds").iterdir())  # each world deleted once scored
+    stamp = (out / "change.json").stat().st_mtime_ns
+    subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path)
+    assert (out / "change.json").stat().st_mtime_ns == stamp  # found done: nothing rerun
+    assert md.read_text().split("\n", 1)[1] == text.split("\n", 1)[1]
