@@ -277,18 +277,25 @@ def test_the_revisit_parameters_reach_the_drive_plans():
     assert np.array_equal(base, plans())  # the patch is undone
 
 
+def _share_through(obj: Mesh) -> float:
+    """The share of the rays stopped by ``obj`` without porosity that pass it with porosity,
+    measured against a wall 20 m out (returns nearer than 14 m are ``obj``'s)."""
+    wall = box((20.0, 0.0), 0.0, (0.5, 30.0, 8.0), 0.0, ASPHALT)
+    rc = Raycaster(Mesh.merge([obj, wall]))
+    near = []
+    for porous in (False, True):
+        pts = HDL32E(porous=porous).sweep(rc, _level(), np.random.default_rng(0))
+        near.append(int(np.sum(np.linalg.norm(pts[:, :3], axis=1) < 14.0)))
+    assert near[0] > 1000, near
+    return 1 - near[1] / near[0]
+
+
 def test_a_crown_passes_its_transmission():
     """A crown of transmission T stops 1 - T of the rays that reach it: each of its two faces
     passes sqrt(T), and a ray stopped on one face stays stopped (it is not drawn again)."""
-    wall = box((20.0, 0.0), 0.0, (0.5, 30.0, 8.0), 0.0, ASPHALT)
     for t, mid in LEAVES.items():
         crown = ellipsoid((8.0, 0.0, 2.0), (2.0, 2.0, 2.0), mid, rings=8, segments=16)
-        rc = Raycaster(Mesh.merge([crown, wall]))
-        at_crown = [
-            int(np.sum(np.linalg.norm(HDL32E(porous=p).sweep(rc, _level(), g)[:, :3], axis=1) < 14))
-            for p, g in ((False, np.random.default_rng(0)), (True, np.random.default_rng(0)))
-        ]
-        assert abs(1 - at_crown[1] / at_crown[0] - t) < 0.05, (t, at_crown)
+        assert abs(_share_through(crown) - t) < 0.05, t
 
 
 def test_scaffold_netting_lets_half_the_rays_through():
@@ -297,14 +304,7 @@ def test_scaffold_netting_lets_half_the_rays_through():
     from placecell.sim.meshes import NETTING, NETTING_PASS
 
     net = box((8.0, 0.0), 0.0, (0.03, 30.0, 8.0), 0.0, NETTING)
-    wall = box((20.0, 0.0), 0.0, (0.5, 30.0, 8.0), 0.0, ASPHALT)
-    rc = Raycaster(Mesh.merge([net, wall]))
-    at_net = []
-    for porous in (False, True):
-        pts = HDL32E(porous=porous).sweep(rc, _level(), np.random.default_rng(0))
-        at_net.append(int(np.sum(np.linalg.norm(pts[:, :3], axis=1) < 14.0)))
-    assert at_net[0] > 1000
-    assert abs(1 - at_net[1] / at_net[0] - NETTING_PASS) < 0.1, at_net
+    assert abs(_share_through(net) - NETTING_PASS) < 0.1
 
 
 def test_scaffolds_come_and_go_with_the_works():
