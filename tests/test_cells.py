@@ -18,7 +18,14 @@ from placecell.config import load_config
 from placecell.errors import ConfigError
 from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.evaluation.retrievals_csv import read_csv
-from placecell.studies.cells import CellPoint, check_radii, parse_floats, plan, run_cells
+from placecell.studies.cells import (
+    CellPoint,
+    cell_configs,
+    check_radii,
+    parse_floats,
+    plan,
+    run_cells,
+)
 from placecell.studies.sweep import parse_ints
 
 OVERRIDES = tiny_overrides("train.epochs=1", "train.max_steps=2", "train.val_every=0")
@@ -72,6 +79,21 @@ def test_plan_grids_and_parsing() -> None:
         check_radii(load_config(None, ["eval.radii=[5]"]), "test config")
 
 
+def test_coarser_levels_keep_their_multiple_of_h(tiny_world: Path) -> None:
+    """The lite preset's 4 m and 16 m levels over 1 m cells: at h = 5 m they would not be whole
+    multiples of h, so every point's levels scale with h (weights and radii kept)."""
+    points = plan([0.5, 1, 5], [1], "cross", centre=(1.0, 1))
+    cfgs = cell_configs("lite", tiny_world, points, ["train.epochs=1"])
+    sizes = {p.cell_size: [lv.cell_size for lv in c.loss.levels] for p, c in zip(points, cfgs)}
+    assert sizes == {0.5: [2.0, 8.0], 1.0: [4.0, 16.0], 5.0: [20.0, 80.0]}
+    assert all([lv.weight for lv in c.loss.levels] == [0.5, 0.25] for c in cfgs)
+    assert [c.data.cell_size for c in cfgs] == [0.5, 1.0, 5.0]
+    # the user's own levels are scaled the same way; none stay none
+    mine = cell_configs("lite", tiny_world, points, ["loss.levels=[{cell_size: 2, weight: 1}]"])
+    assert [[lv.cell_size for lv in c.loss.levels] for c in mine] == [[1.0], [2.0], [10.0]]
+    assert all(not c.loss.levels for c in cell_configs(None, tiny_world, points))
+
+
 def test_study_writes_its_files_and_classes_fall_with_h(study: tuple[Path, dict]) -> None:
     out, result = study
     assert result == read(out / "cells.json")
@@ -99,6 +121,7 @@ def test_study_writes_its_files_and_classes_fall_with_h(study: tuple[Path, dict]
     assert (
         "exact-pose distance" in md and "cell centre" in md and "placecell bench cells (test)" in md
     )
+    assert result["levels"] == [] and "beside h (`loss.levels`, scaled with h): none" in md
 
 
 def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:

@@ -29,6 +29,7 @@ Example::
 from __future__ import annotations
 
 import itertools
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from placecell import __version__
-from placecell.config import Config
+from placecell.config import Config, load_config
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation.retrievals_csv import read_csv
@@ -93,6 +94,36 @@ def plan(
         pairs = [*((h, centre[1]) for h in cell_sizes), *((centre[0], r) for r in radii)]
     return sorted(
         {CellPoint(float(h), int(r)) for h, r in pairs}, key=lambda p: (p.cell_size, p.radius)
+    )
+
+
+def scaled_levels(base: Config, cell_size: float) -> list[str]:
+    """The ``loss.levels`` override for cell size h: every coarser level keeps its multiple of the
+    base config's cell size, so the 4 m and 16 m levels over 1 m cells become 20 m and 80 m over
+    5 m ones (a level must be a whole multiple of h); none when the base has no levels."""
+    if not base.loss.levels:
+        return []
+    ratio = cell_size / base.data.cell_size
+    levels = [{**lv.model_dump(), "cell_size": lv.cell_size * ratio} for lv in base.loss.levels]
+    return [f"loss.levels={json.dumps(levels)}"]
+
+
+def cell_configs(
+    config: Path | str | None,
+    dataroot: Path | str,
+    points: Sequence[CellPoint],
+    overrides: Sequence[str] = (),
+) -> list[Config]:
+    """Every point's config: the base config at (h, r), its coarser levels scaled with h."""
+    base = load_config(config, [f"data.dataroot={Path(dataroot).resolve()}", *overrides])
+    return point_configs(
+        config,
+        dataroot,
+        points,
+        overrides,
+        hint=HINT,
+        study="cell-size study",
+        derived=lambda p: scaled_levels(base, p.cell_size),
     )
 
 
@@ -223,7 +254,7 @@ def run_cells(
         raise ConfigError(
             "--query-set", f"expected val or test, got {query_set!r}", "e.g. --query-set val"
         )
-    cfgs = point_configs(config, dataroot, points, overrides, hint=HINT, study="cell-size study")
+    cfgs = cell_configs(config, dataroot, points, overrides)
     check_radii(cfgs[0], f"{config or 'the defaults'} with overrides")
     header = {
         "command": command or provenance.command_line(),
@@ -234,6 +265,10 @@ def run_cells(
         "query_set": query_set,
         "grid": grid,
         "census": census(cfgs[0], [p.cell_size for p in points], query_set),
+        "levels": [
+            {"multiple": lv.cell_size / cfgs[0].data.cell_size, "weight": lv.weight}
+            for lv in cfgs[0].loss.levels
+        ],
     }
     run_grid(
         points,

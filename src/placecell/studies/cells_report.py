@@ -87,6 +87,7 @@ def render_markdown(result: dict[str, Any]) -> str:
         + f", all {q['mean']}"
         for rk, q in scored_queries(result).items()
     )
+    levels = result.get("levels", [])
     lines = [
         "# placecell cell-size study (grid cell size h × neighbour-mask radius r)",
         "",
@@ -96,6 +97,8 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"- {done} of {len(result['entries'])} configurations done; each model scored on its "
         f"last.pt, {result['query_set']} queries",
         f"- {CAPTION.format(qset=result['query_set'])}",
+        "- coarser cells trained beside h (`loss.levels`, scaled with h): "
+        + (", ".join(f"{lv['multiple']:g} h (weight {lv['weight']:g})" for lv in levels) or "none"),
         f"- queries scored by the R@1 / R@1 % rows: {counts or '–'} (mean = over the maps with "
         "queries)",
         "- classes, scans/class and matched queries: the split at that h (all maps); train time: "

@@ -163,10 +163,13 @@ def point_configs(
     overrides: Sequence[str] = (),
     hint: str = SWEEP_HINT,
     study: str = "sweep",
+    derived: Callable[[GridPoint], list[str]] | None = None,
 ) -> list[Config]:
     """Every point's resolved config, all checked before any training starts.
 
     An override of a key the grid sets itself (or of ``data.dataroot``) is refused with ``hint``.
+    ``derived(point)`` gives overrides applied last, for keys that follow from the point and the
+    base config together (the cell study's coarser levels).
     """
     swept = {o.partition("=")[0] for o in points[0].overrides()} if points else set()
     for item in overrides:
@@ -176,7 +179,11 @@ def point_configs(
         dataroot
     ).resolve()  # the runs' stored configs then compare equal from any working folder
     return [
-        load_config(config, [f"data.dataroot={root}", *p.overrides(), *overrides]) for p in points
+        load_config(
+            config,
+            [f"data.dataroot={root}", *p.overrides(), *overrides, *(derived(p) if derived else [])],
+        )
+        for p in points
     ]
 
 
