@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from helpers import tiny_overrides
+from helpers import make_loop_world, tiny_config, tiny_overrides
 from placecell.errors import ConfigError
 from placecell.studies import head_recall
+from placecell.training.loop import train
 
 FEW_STEPS = tiny_overrides("train.max_steps=3", "train.epochs=1", "train.val_every=0")
 
@@ -57,6 +58,24 @@ def test_bench_compares_sampled_with_full_head_and_resumes(
         "head_bytes_per_class",
     ):  # peak RSS kept from the run that trained
         assert [r[key] for r in again["runs"]] == [r[key] for r in result["runs"]]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "tensors"),
+    [
+        ([], 3),  # one Adam over everything (the paper): weight, bias, two moments each
+        (["train.head_optimizer=sgd", "train.head_lr=1.0"], 2),  # own SGD: one momentum buffer
+        (["train.head_optimizer=sgd", "loss.levels=[{cell_size: 4, weight: 0.5}]"], 2),
+    ],
+)
+def test_full_head_bytes_count_the_optimiser_state_wherever_it_lives(
+    tmp_path: Path, overrides: list[str], tensors: int
+) -> None:
+    world = make_loop_world(tmp_path / "world")
+    run = train(tiny_config(world, tmp_path / "runs", "train.max_steps=2", *overrides))
+    classes = json.loads((run / "metrics.json").read_text())["num_classes"]
+    # TINY's 16-d embedding: a class is 16 weights and one bias, fp32
+    assert head_recall.full_head_bytes(run, classes) == tensors * (16 + 1) * 4
 
 
 @pytest.mark.parametrize(

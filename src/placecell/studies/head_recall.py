@@ -79,27 +79,39 @@ def _hwm_mib() -> float | None:
 
 
 def full_head_bytes(run_dir: Path, num_classes: int) -> float:
-    """Bytes per class of the dense decoder in ``last.pt``:
-    weight, bias and their optimiser state."""
+    """Bytes per class of the dense decoder in ``last.pt``: weight, bias and their optimiser state.
+
+    The state lives in the run's optimiser or, when the decoders train on their own SGD
+    (``train.head_optimizer=sgd``), in ``head_optimizer``: the optimisers are rebuilt from the
+    run's config to find the decoder's slots in either, so neither is missed.
+    """
     import torch
 
     from placecell.config import load_config
     from placecell.models import build_model
     from placecell.runs import RunDir
+    from placecell.training.optim import build_optimizers
 
     run = RunDir(run_dir)
+    cfg = load_config(run.config)
     ckpt = torch.load(run.last, map_location="cpu", weights_only=True)
-    names = [
-        n for n, _ in build_model(load_config(run.config).model, num_classes).named_parameters()
-    ]
-    index = [i for i, n in enumerate(names) if n.startswith("head.")]
-    tensors = [ckpt["model"][names[i]] for i in index]
-    tensors += [
-        t
-        for i in index
-        for t in ckpt["optimizer"]["state"].get(i, {}).values()
-        if torch.is_tensor(t) and t.dim() > 0
-    ]
+    model = build_model(cfg.model, num_classes)
+    mine = {id(p) for p in model.head.parameters()}
+    tensors = [t for n, t in ckpt["model"].items() if n.startswith("head.")]
+    # the coarser levels' decoders come after model.head in either optimiser, so leaving them
+    # out of the rebuild keeps the head's slot numbers
+    for key, opt in zip(("optimizer", "head_optimizer"), build_optimizers(model, None, cfg.train)):
+        if opt is None:
+            continue
+        params = [p for group in opt.param_groups for p in group["params"]]
+        state = (ckpt.get(key) or {}).get("state", {})
+        tensors += [
+            t
+            for i, p in enumerate(params)
+            if id(p) in mine
+            for t in state.get(i, {}).values()
+            if torch.is_tensor(t) and t.dim() > 0
+        ]
     return round(sum(t.numel() * t.element_size() for t in tensors) / num_classes, 1)
 
 
