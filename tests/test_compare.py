@@ -6,6 +6,7 @@ configs; the runner counts a run stopped by its time budget as done."""
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 from pathlib import Path
@@ -24,7 +25,7 @@ from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.evaluation.retrievals_csv import read_csv
 from placecell.runs import RunDir
 from placecell.studies.compare import plan, point_configs, run_compare, snapshot_every
-from placecell.studies.compare_collect import PR_RADII, RADIUS_TABLE, stats
+from placecell.studies.compare_collect import POOLED, PR_RADII, RADIUS_TABLE, TABLE_RADII, stats
 from placecell.studies.compare_measure import (
     evaluate_snapshots,
     radius_curve,
@@ -41,6 +42,10 @@ POINTS = plan(["pointnet2"], ["classification", "contrastive"], seeds=[0])
 
 def read(path: Path) -> dict:
     return json.loads(path.read_text())
+
+
+def _csv_lines(folder: Path) -> list[str]:
+    return [ln for ln in (folder / "retrievals.csv").read_text().splitlines() if ln[:1] != "#"]
 
 
 @pytest.fixture(scope="module")
@@ -109,6 +114,7 @@ def test_command_writes_the_table_the_plots_and_every_method(compared: tuple[Pat
     assert (
         "| pointnet2-contrastive | PointNet++ | contrastive | 1 |" in md
         and "Who wins at each radius:" in md
+        and "## All matched queries pooled" in md
     )
     assert (
         "schedule with `train.epochs=1`, `train.max_steps=4`; 2 evenly spaced snapshot(s)" in md
@@ -157,6 +163,12 @@ def test_every_number_equals_a_recomputation_from_retrievals_csv(
         assert radius_curve(folder / "retrievals.csv", [18.0])["mean"] == [
             val["mean"]["radii"]["18"]["recall@1"]
         ]
+        rows = [r for r in csv.DictReader(_csv_lines(folder)) if r["query_set"] == "val"]
+        matched = [r for r in rows if r["matched"] == "1"]
+        for rk in TABLE_RADII:  # pooled: the share of all matched queries, whatever their map
+            hits = sum(float(r["dist_cell"].split(";")[0]) <= float(rk) for r in matched)
+            assert run[POOLED]["all"][rk] == pytest.approx(hits / len(matched))
+            assert m[POOLED]["all"][rk]["mean"] == pytest.approx(hits / len(matched))
 
 
 def test_unmatched_query_table_is_the_per_map_f1max_and_its_counts(

@@ -53,6 +53,7 @@ from placecell.studies.runner import (
 from placecell.tables import map_order
 
 SCAN_CONTEXT = "scan-context"
+POOLED = "recall@1_pooled"  # Recall@1 over all matched queries, maps weighted by their queries
 QUERY_SET = "val"
 TABLE_RADII = ("2", "9", "18")
 RADIUS_TABLE = ("2", "5", "9", "18", "25")
@@ -100,6 +101,22 @@ def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def pooled(
+    maps: dict[str, dict[str, float | None]], counts: dict[str, int | None], radius: str
+) -> float | None:
+    """Recall at ``radius`` over all queries rather than the mean over maps: each map's value
+    weighted by its queries. A map of three queries moves the mean over maps by a twelfth per
+    query, so methods are also compared on this steadier number."""
+    weights = {
+        m: counts[m]
+        for m in maps
+        if m != "mean" and counts.get(m) and maps[m].get(radius) is not None
+    }
+    if not weights:
+        return None
+    return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
+
+
 def eval_numbers(path: Path) -> dict[str, Any]:
     """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every
     radius."""
@@ -111,12 +128,16 @@ def eval_numbers(path: Path) -> dict[str, Any]:
         name: {rk: row.get(key) for rk, row in mm.get("radii", {}).items()}  # noqa: E731
         for name, mm in rows.items()
     }
+    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
+    recall = pick(RECALL_1)
+    radii = sorted({rk for mm in recall.values() for rk in mm}, key=float)
     return {
         "eval_file": str(path),
         "class_checksum": ev.get("class_checksum"),
         "percent_of": ev.get("percent_of"),
-        "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
-        RECALL_1: pick(RECALL_1),
+        "n_queries": counts,
+        RECALL_1: recall,
+        POOLED: {"all": {rk: pooled(recall, counts, rk) for rk in radii}},
         "recall@1%": pick(recall_key(pk)),
         "f1max": pick(F1MAX),
         "pr": _pr_numbers(s["maps"]),
@@ -217,7 +238,7 @@ def method_entry(
 ) -> dict[str, Any]:
     """A method's summary over its done runs (seeds)."""
     done = [r for r in runs if r["status"] == "done"]
-    summary = {key: over_seeds(done, key) for key in (RECALL_1, "recall@1%", "f1max")}
+    summary = {key: over_seeds(done, key) for key in (RECALL_1, "recall@1%", "f1max", POOLED)}
     pr = {
         rk: {k: stats(r["pr"][rk][k] for r in done) for k in (*PR_MEANS, *PR_SUMS)}
         for rk in PR_RADII

@@ -29,6 +29,7 @@ from placecell.studies.compare_collect import (
     CURVE_RADII,
     ENCODER_LABEL,
     FRACTION_RADIUS,
+    POOLED,
     PR_MEANS,
     PR_RADII,
     PR_SUMS,
@@ -114,6 +115,26 @@ def main_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                 m["status"],
             ]
         )
+    return columns, rows
+
+
+def pooled_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Per method: Recall@1 over all matched queries (maps weighted by their queries) at 2, 9 and
+    18 m, mean ± std over seeds, and the matched queries it counts."""
+    counts = next(
+        (r["n_queries"] for m in result["methods"] for r in m["runs"] if r.get("n_queries")), {}
+    )
+    n = sum(v or 0 for k, v in counts.items() if k != "mean")
+    columns = ["method", "seeds", *(f"R@1 {r} m" for r in TABLE_RADII), "queries"]
+    rows = [
+        [
+            m["method"],
+            str(len(m["seeds"])) if m["encoder"] else "—",
+            *(_pm(m.get(POOLED, {}).get("all", {}).get(r)) for r in TABLE_RADII),
+            str(n),
+        ]
+        for m in result["methods"]
+    ]
     return columns, rows
 
 
@@ -276,6 +297,14 @@ def render_markdown(result: dict[str, Any]) -> str:
             "",
         ]
     lines += ["## Mean over maps (MAR)", "", *_md(*main_table(result))]
+    lines += [
+        "## All matched queries pooled",
+        "",
+        "Each map weighted by its queries: a map of a few queries moves the mean over maps far "
+        "more per query than a large one.",
+        "",
+        *_md(*pooled_table(result)),
+    ]
     for rk in TABLE_RADII:
         lines += [f"## Per map within {rk} m", "", *_md(*map_table(result, rk))]
     lines += [

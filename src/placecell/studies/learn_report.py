@@ -17,7 +17,7 @@ import numpy as np
 from placecell.evaluation.schema import RECALL_1
 from placecell.runs import atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.compare_collect import SCAN_CONTEXT
+from placecell.studies.compare_collect import SCAN_CONTEXT, pooled
 from placecell.studies.recipes import contrastive_twin
 
 RADII = ("9", "18")
@@ -55,14 +55,10 @@ def seconds_curve(method: dict[str, Any], radius: str) -> list[tuple[float, floa
 
 def pooled_end(run: dict[str, Any], radius: str) -> float | None:
     """Recall@1 at ``radius`` over all validation queries (not a mean over maps) at the end of a
-    run: each map's recall weighted by its queries. A map of three queries moves the mean over
-    maps by a twelfth per query, so recipes are also compared on this steadier number."""
-    curve, counts = run.get("curve") or [], run.get("n_queries") or {}
+    run, from its last snapshot: :func:`~placecell.studies.compare_collect.pooled`."""
+    curve = run.get("curve") or []
     maps = curve[-1].get("maps", {}) if curve else {}
-    weights = {m: counts[m] for m in maps if m in counts and radius in maps[m]}
-    if not weights or not sum(weights.values()):
-        return None
-    return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
+    return pooled(maps, run.get("n_queries") or {}, radius)
 
 
 def _pooled(method: dict[str, Any], radius: str) -> dict[int, float]:
