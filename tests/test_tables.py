@@ -61,11 +61,17 @@ def test_presets_resolve_by_name_and_paths_go_under_placecell_home(
 def test_publish_copies_the_table_with_nested_headings_and_the_plots(tmp_path: Path) -> None:
     out, docs = tmp_path / "study", tmp_path / "docs" / "results" / "x"
     out.mkdir()
-    (out / "x.md").write_text("# Title\n\n## Part\n\n| a |\n|---|\n| 1 |\n")
+    (out / "x.md").write_text(
+        "# Title\n\n## Part\n\n| a |\n|---|\n| 1 |\n\n![plot](x.png)\n\nafter\n"
+        "![far](https://example.org/p.png)\n"
+    )
     (out / "x.png").write_bytes(b"\x89PNG...")
     written = publish(out, ["x.md", "x.png"], docs)
     assert [p.name for p in written] == ["x.md", "x.png"]
-    assert (docs / "x.md").read_text().startswith("### Title\n\n#### Part\n")
+    text = (docs / "x.md").read_text()
+    assert text.startswith("### Title\n\n#### Part\n")
+    # the page places the study's own plots; a picture from elsewhere stays
+    assert "(x.png)" not in text and "| 1 |\n\nafter\n![far](https://example.org/p.png)" in text
     assert (docs / "x.png").read_bytes() == b"\x89PNG..."
     assert nest_headings("#hashtag, not a heading") == "#hashtag, not a heading"
     with pytest.raises(DataError, match="did not write"):

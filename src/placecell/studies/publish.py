@@ -3,7 +3,9 @@
 A study writes ``<study>.md`` and its PNGs into its own folder. The docs site includes the same
 table from ``docs/results/<study>-<world>/`` (pymdownx.snippets), so publishing is a copy, not a
 retyping: the page shows exactly what the command wrote. Headings move down two levels so that
-the table nests under the page's own sections, and every file is written atomically.
+the table nests under the page's own sections, and every file is written atomically. The table's
+own picture lines are left out: a relative link in an included file resolves against the page
+that includes it, not against the table's folder, so the page places the plots itself.
 """
 
 from __future__ import annotations
@@ -16,11 +18,17 @@ from placecell.errors import DataError
 from placecell.runs import atomic_write_bytes, atomic_write_text
 
 HEADING = re.compile(r"^(#{1,4}) ", re.MULTILINE)
+LOCAL_PICTURE = re.compile(r"^!\[[^\]]*\]\((?![a-z]+:|/)[^)/]+\)\n(\n)?", re.MULTILINE)
 
 
 def nest_headings(markdown: str, levels: int = 2) -> str:
     """``markdown`` with every ATX heading ``levels`` deeper (``#`` → ``###``)."""
     return HEADING.sub(lambda m: "#" * (len(m.group(1)) + levels) + " ", markdown)
+
+
+def without_local_pictures(markdown: str) -> str:
+    """``markdown`` without its lines that only show a picture from its own folder."""
+    return LOCAL_PICTURE.sub("", markdown)
 
 
 def publish(out: Path, names: Sequence[str], dest: Path) -> list[Path]:
@@ -34,7 +42,8 @@ def publish(out: Path, names: Sequence[str], dest: Path) -> list[Path]:
             )
         target = Path(dest) / name
         if src.suffix == ".md":
-            atomic_write_text(target, nest_headings(src.read_text(encoding="utf-8")))
+            text = src.read_text(encoding="utf-8")
+            atomic_write_text(target, nest_headings(without_local_pictures(text)))
         else:
             atomic_write_bytes(target, src.read_bytes())
         written.append(target)
