@@ -260,7 +260,7 @@ def run_cells(
         "command": command or provenance.command_line(),
         "machine": provenance.machine(),
         "config": str(config) if config is not None else None,
-        "dataroot": str(Path(dataroot).resolve()),
+        "dataroot": str(dataroot),  # as given: the header's command runs from the same folder
         "overrides": list(overrides),
         "query_set": query_set,
         "grid": grid,

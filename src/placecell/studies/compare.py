@@ -319,7 +319,7 @@ def run_compare(
         "machine": provenance.machine(),
         "config": str(config) if config is not None else None,
         "contrastive_config": str(contrastive_config) if contrastive_config is not None else None,
-        "dataroot": str(Path(dataroot).resolve()),
+        "dataroot": str(dataroot),  # as given: the header's command runs from the same folder
         "overrides": list(overrides),
         "budget_minutes": budget_minutes,
         "snapshots": snapshots,

@@ -321,7 +321,7 @@ def main(argv: list[str] | None = None, command: str | None = None) -> dict[str,
         "command": command,
         "machine": provenance.machine(),
         "config": str(args.config),
-        "dataroot": str(args.dataroot.resolve()),
+        "dataroot": str(args.dataroot),  # as given, like the command beside it
         "overrides": args.overrides,
         "sample_rate": args.sample_rate,
         "seeds": args.seeds,

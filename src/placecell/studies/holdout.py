@@ -171,7 +171,7 @@ def run_holdout(
         "command": command or provenance.command_line(),
         "machine": provenance.machine(),
         "config": str(config) if config is not None else None,
-        "dataroot": str(root),
+        "dataroot": str(dataroot),  # as given: the header's command runs from the same folder
         "overrides": list(overrides),
         "query_set": query_set,
     }
