@@ -16,12 +16,13 @@ from placecell.data.base import ScanRecord
 from placecell.errors import ConfigError
 from placecell.losses import MaskedCrossEntropy, SoftNeighbourCrossEntropy, gaussian_weights
 from placecell.models import build_model
+from placecell.models.partial_fc import PartialFCHead, RowAdam, RowSGD
 from placecell.models.trained import load_checkpoint
 from placecell.places.labels import ClassSpace
 from placecell.studies.recipes import PAPER
 from placecell.training.levels import build_levels
 from placecell.training.loop import train
-from placecell.training.optim import build_optimizers
+from placecell.training.optim import build_optimizers, build_row_optimizer
 from placecell.training.setup import build_objective
 
 
@@ -128,6 +129,24 @@ def test_head_optimiser_groups():
     assert not {id(p) for p in model.head.parameters()} & {
         id(p) for g in opt.param_groups for p in g["params"]
     }
+
+
+def test_the_sampled_heads_rows_follow_the_head_settings():
+    """The sampled head's rows train like the dense decoder: the same optimiser kind, lr and
+    weight decay, so that the two heads differ only in which rows a step touches."""
+
+    def head() -> PartialFCHead:  # one row optimiser per head
+        return PartialFCHead(8, 20, neighbours=torch.full((20, 0), -1), sample_rate=0.5, seed=0)
+
+    row = build_row_optimizer(head(), load_config("lite").train)  # decoders on SGD at lr 1.0
+    assert isinstance(row, RowSGD)
+    assert row.defaults["lr"] == 1.0 and row.defaults["momentum"] == 0.9
+    assert row.defaults["weight_decay"] == 0.0005
+    row = build_row_optimizer(head(), load_config("lite", PAPER).train)  # one Adam at train.lr
+    assert isinstance(row, RowAdam) and row.defaults["lr"] == 0.001
+    cfg = load_config("lite", [*PAPER, "train.head_lr=0.01", "train.optimizer=adamw"]).train
+    row = build_row_optimizer(head(), cfg)
+    assert isinstance(row, RowAdam) and row.defaults["lr"] == 0.01 and row.defaults["decoupled"]
 
 
 @pytest.fixture(scope="module")

@@ -84,6 +84,27 @@ def test_sampled_head_trains_and_writes_its_shard_beside_last(straight: Path) ->
     assert int(steps.min()) < 2 * STEPS_PER_EPOCH and int(steps.max()) <= 2 * STEPS_PER_EPOCH
 
 
+def test_the_rows_take_the_decoders_own_sgd_where_the_config_gives_one(
+    world: Path, tmp_path: Path
+) -> None:
+    run = train(
+        tiny_config(
+            world,
+            tmp_path,
+            *SAMPLED,
+            "train.head_optimizer=sgd",
+            "train.head_lr=0.05",
+            "train.max_steps=3",
+        )
+    )
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["head"]["optimizer"] == "RowSGD"
+    assert m["head"]["state_bytes_per_class"] == (16 + 1) * 4 * 2 + 4  # rows, momentum, step
+    shard = torch.load(shards(run)[0], weights_only=True)
+    assert set(shard["rows"]) == {"weight", "momentum_buffer", "step"}
+    assert load_checkpoint(run)[1]["head"]["optimizer"]["param_groups"][0]["lr"] < 0.05
+
+
 def test_last_pt_loads_for_evaluation_without_the_head_files(
     straight: Path, tmp_path: Path
 ) -> None:

@@ -12,6 +12,8 @@ import math
 import torch
 
 from placecell.config import TrainConfig
+from placecell.models.partial_fc import RowAdam, RowSGD
+from placecell.models.partial_fc.sparse_optim import RowStore
 
 
 def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -57,17 +59,20 @@ def build_optimizers(
     return build_optimizer(groups, cfg), None
 
 
-def build_row_optimizer(head, cfg: TrainConfig) -> torch.optim.Optimizer:
-    """The lazy twin of :func:`build_optimizer` for a sampled head's rows (``train.head=sampled``):
-    adam → :class:`~placecell.models.partial_fc.RowAdam`, adamw → its decoupled form, sgd →
-    :class:`~placecell.models.partial_fc.RowSGD`."""
-    from placecell.models.partial_fc import RowAdam, RowSGD
+def build_row_optimizer(head: RowStore, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """The lazy twin of :func:`build_optimizers`' decoder optimiser for a sampled head's rows
+    (``train.head=sampled``), so that both heads train their classes alike.
 
-    if cfg.optimizer in ("adam", "adamw"):
-        return RowAdam(
-            head, lr=cfg.lr, weight_decay=cfg.weight_decay, decoupled=cfg.optimizer == "adamw"
-        )
-    return RowSGD(head, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    ``train.head_optimizer=sgd`` (or ``train.optimizer=sgd``) → :class:`RowSGD` with
+    ``train.momentum``; otherwise adam → :class:`RowAdam`, adamw → its decoupled form. The rows
+    take ``train.head_lr`` / ``head_weight_decay`` where they are set, else ``lr`` /
+    ``weight_decay``.
+    """
+    lr = cfg.lr if cfg.head_lr is None else cfg.head_lr
+    wd = cfg.weight_decay if cfg.head_weight_decay is None else cfg.head_weight_decay
+    if cfg.head_optimizer == "sgd" or cfg.optimizer == "sgd":
+        return RowSGD(head, lr=lr, momentum=cfg.momentum, weight_decay=wd)
+    return RowAdam(head, lr=lr, weight_decay=wd, decoupled=cfg.optimizer == "adamw")
 
 
 def fused_supported(params: list) -> bool:

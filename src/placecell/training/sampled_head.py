@@ -2,9 +2,11 @@
 
 The model is built without its dense decoder (``PlaceModel.head is None``); the class rows live
 in a :class:`~placecell.models.partial_fc.PartialFCHead` outside the DDP-wrapped backbone, sharded
-over the torchrun ranks, and are updated by a lazy row optimiser
-(:class:`~placecell.models.partial_fc.RowAdam` for ``train.optimizer`` adam/adamw,
-:class:`~placecell.models.partial_fc.RowSGD` for sgd) on the run's learning-rate schedule. The
+over the torchrun ranks, and are updated by a lazy row optimiser on the run's learning-rate
+schedule, chosen as the dense decoder's optimiser would be
+(:func:`placecell.training.optim.build_row_optimizer`: :class:`~placecell.models.partial_fc.RowSGD`
+for ``train.head_optimizer=sgd``, else :class:`~placecell.models.partial_fc.RowAdam`, at
+``train.head_lr`` where it is set). The
 backbone keeps its normal optimiser. Validation and evaluation use embeddings only, so they never
 see the head.
 
