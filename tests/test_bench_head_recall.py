@@ -3,6 +3,7 @@ few steps, scored, compared."""
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -40,12 +41,21 @@ def test_bench_compares_sampled_with_full_head_and_resumes(
     for r in runs.values():
         assert r["steps"] == 3 and r["action"] == "trained" and r["head_bytes_per_class"] > 0
         assert r["train_s"] > 0 and r["samples_per_s"] > 0 and r["peak_rss_mib"] > 0  # VmHWM: Linux
-        for key in ("recall@1", "recall@1%"):
+        for key in ("recall@1", "recall@1%", head_recall.POOLED):
             assert set(r[key]) == {"2", "9", "18"} and all(0.0 <= v <= 1.0 for v in r[key].values())
             assert (
                 r[key]["2"] <= r[key]["9"] <= r[key]["18"]
             )  # a larger radius accepts more retrievals
-    for key in ("recall@1", "recall@1%"):
+        rows = (Path(r["run"]) / "eval-last" / "retrievals.csv").read_text().splitlines()
+        matched = [
+            row
+            for row in csv.DictReader(ln for ln in rows if ln[:1] != "#")
+            if row["query_set"] == "val" and row["matched"] == "1"
+        ]
+        for radius in ("2", "9", "18"):  # pooled: the share of all matched val queries found
+            hits = sum(float(row["dist_cell"].split(";")[0]) <= float(radius) for row in matched)
+            assert r[head_recall.POOLED][radius] == pytest.approx(hits / len(matched))
+    for key in ("recall@1", "recall@1%", head_recall.POOLED):
         for radius, d in result["difference_points"][key].items():
             expected = 100 * (runs["sampled"][key][radius] - runs["full"][key][radius])
             assert d["sampled_minus_full"] == pytest.approx(expected, abs=0.01)

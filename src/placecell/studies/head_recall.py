@@ -10,8 +10,10 @@ machine's load hit both heads), each run through :func:`placecell.studies.runner
 in ``<out>/<head>-seed<S>-<timestamp>/`` (rerun with the same ``--out`` and it resumes; finished
 runs are only read back), scored on its ``last.pt``. Every number is read from the runs'
 ``metrics.json`` / ``eval-last/metrics.json``: Recall@1 and Recall@1 % at 2 / 9 / 18 m (mean over
-maps, val queries), training seconds, samples/s, head bytes per class (sampled: rows + optimiser
-slots, from metrics.json; full: decoder weight + bias + their optimiser moments, from last.pt).
+maps, val queries), Recall@1 over all matched queries pooled (each map weighted by its queries: on
+a small world one map of three queries moves the mean over maps by a twelfth), training seconds,
+samples/s, head bytes per class (sampled: rows + optimiser slots, from metrics.json; full: decoder
+weight + bias + their optimiser moments, from last.pt).
 Peak RSS is this process's high-water mark (VmHWM, reset before each run) over training and
 evaluation, measured only when the run trained in this invocation (kept in ``<out>/peak_rss.json``).
 The seed spread (std over seeds) is the yardstick a 1-point difference must be read against.
@@ -41,11 +43,13 @@ from placecell.evaluation.schema import (
 )
 from placecell.runs import atomic_write_json
 from placecell.studies import provenance
+from placecell.studies.compare_collect import pooled
 from placecell.studies.runner import REDO_HINT, read_json, training_numbers
 from placecell.training.logbook import read_training_metrics
 
 RADII = (2.0, 9.0, 18.0)
-KEYS = (RECALL_1, "recall@1%")
+POOLED = "recall@1 pooled"  # every matched query counted once, whatever its map
+KEYS = (RECALL_1, "recall@1%", POOLED)
 OWN_KEYS = ("train.head", "train.sample_rate", "train.seed", "data.dataroot")
 HINT = "use --sample-rate, --seeds and --dataroot instead"
 
@@ -133,6 +137,12 @@ def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) ->
         raise DataError(
             eval_json, f"the evaluation has no radius {missing} m", "keep 2, 9 and 18 in eval.radii"
         )
+    rows = schema.groups(s)
+    per_map = {
+        name: {radius_key(r): schema.value(mm, r, RECALL_1) for r in RADII}
+        for name, mm in rows.items()
+    }
+    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
     tr = training_numbers(run_dir)
     run_metrics = read_training_metrics(run_dir, REDO_HINT)
     head = run_metrics.get("head", {})
@@ -150,6 +160,7 @@ def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) ->
         "num_classes": tr["num_classes"],
         RECALL_1: {radius_key(r): schema.value(mean, r, RECALL_1) for r in RADII},
         "recall@1%": {radius_key(r): schema.value(mean, r, recall_key(pk)) for r in RADII},
+        POOLED: {radius_key(r): pooled(per_map, counts, radius_key(r)) for r in RADII},
         "train_s": tr["train_s"],
         "samples_per_s": rate,
         "head_bytes_per_class": head.get("state_bytes_per_class")
@@ -245,7 +256,7 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
         "head",
         "rate",
         "seed",
-        *(f"{label} {k} m" for label in ("R@1", "R@1%") for k in radii),
+        *(f"{label} {k} m" for label in ("R@1", "R@1%", "R@1 pooled") for k in radii),
         "train s",
         "samples/s",
         "peak RSS MiB",
@@ -334,7 +345,8 @@ def main(argv: list[str] | None = None, command: str | None = None) -> dict[str,
     print_table(
         f"Recall@1: sampled head (rate {args.sample_rate:g}) vs full head, {args.seeds} seed(s)",
         *table(result),
-        caption=f"{args.query_set} queries, mean over maps; last.pt of each run in {args.out}; "
+        caption=f"{args.query_set} queries, mean over maps (R@1 pooled: all matched queries); "
+        f"last.pt of each run in {args.out}; "
         "Δ s−f: sampled − full; seed σ f/s: std over seeds of full / sampled; goal: "
         "|Δ R@1 18 m| ≤ 1 point",
     )
