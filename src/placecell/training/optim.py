@@ -35,6 +35,14 @@ def build_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
+def head_lr_wd(cfg: TrainConfig) -> tuple[float, float]:
+    """The class decoders' learning rate and weight decay: ``train.head_lr`` /
+    ``head_weight_decay`` where set, else the run's."""
+    lr = cfg.lr if cfg.head_lr is None else cfg.head_lr
+    wd = cfg.weight_decay if cfg.head_weight_decay is None else cfg.head_weight_decay
+    return lr, wd
+
+
 def build_optimizers(
     model: torch.nn.Module, extra: torch.nn.Module | None, cfg: TrainConfig
 ) -> tuple[torch.optim.Optimizer, torch.optim.Optimizer | None]:
@@ -48,8 +56,7 @@ def build_optimizers(
     head = [p for m in (model.head, extra) if m is not None for p in m.parameters()]
     mine = {id(p) for p in head}
     body = [p for p in model.parameters() if id(p) not in mine]
-    lr = cfg.lr if cfg.head_lr is None else cfg.head_lr
-    wd = cfg.weight_decay if cfg.head_weight_decay is None else cfg.head_weight_decay
+    lr, wd = head_lr_wd(cfg)
     if cfg.head_optimizer == "sgd" and head:
         sgd = torch.optim.SGD(head, lr=lr, momentum=cfg.momentum, weight_decay=wd)
         return build_optimizer(body, cfg), sgd
@@ -68,8 +75,7 @@ def build_row_optimizer(head: RowStore, cfg: TrainConfig) -> torch.optim.Optimiz
     take ``train.head_lr`` / ``head_weight_decay`` where they are set, else ``lr`` /
     ``weight_decay``.
     """
-    lr = cfg.lr if cfg.head_lr is None else cfg.head_lr
-    wd = cfg.weight_decay if cfg.head_weight_decay is None else cfg.head_weight_decay
+    lr, wd = head_lr_wd(cfg)
     if cfg.head_optimizer == "sgd" or cfg.optimizer == "sgd":
         return RowSGD(head, lr=lr, momentum=cfg.momentum, weight_decay=wd)
     return RowAdam(head, lr=lr, weight_decay=wd, decoupled=cfg.optimizer == "adamw")
