@@ -117,6 +117,18 @@ def pooled(
     return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
 
 
+def pooled_recall(rows: dict[str, Any]) -> dict[str, float | None]:
+    """:func:`pooled` Recall@1 at every radius of a query set's maps and mean
+    (:func:`~placecell.evaluation.schema.groups`)."""
+    recall = {
+        name: {rk: row.get(RECALL_1) for rk, row in mm.get("radii", {}).items()}
+        for name, mm in rows.items()
+    }
+    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
+    radii = sorted({rk for mm in recall.values() for rk in mm}, key=float)
+    return {rk: pooled(recall, counts, rk) for rk in radii}
+
+
 def eval_numbers(path: Path) -> dict[str, Any]:
     """Recall@1, Recall@1 % and F1max (all queries, matched and unmatched) per map and mean at every
     radius."""
@@ -128,16 +140,13 @@ def eval_numbers(path: Path) -> dict[str, Any]:
         name: {rk: row.get(key) for rk, row in mm.get("radii", {}).items()}  # noqa: E731
         for name, mm in rows.items()
     }
-    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
-    recall = pick(RECALL_1)
-    radii = sorted({rk for mm in recall.values() for rk in mm}, key=float)
     return {
         "eval_file": str(path),
         "class_checksum": ev.get("class_checksum"),
         "percent_of": ev.get("percent_of"),
-        "n_queries": counts,
-        RECALL_1: recall,
-        POOLED: {"all": {rk: pooled(recall, counts, rk) for rk in radii}},
+        "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
+        RECALL_1: pick(RECALL_1),
+        POOLED: {"all": pooled_recall(rows)},
         "recall@1%": pick(recall_key(pk)),
         "f1max": pick(F1MAX),
         "pr": _pr_numbers(s["maps"]),

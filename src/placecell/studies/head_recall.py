@@ -43,7 +43,7 @@ from placecell.evaluation.schema import (
 )
 from placecell.runs import atomic_write_json
 from placecell.studies import provenance
-from placecell.studies.compare_collect import pooled
+from placecell.studies.compare_collect import pooled_recall
 from placecell.studies.runner import REDO_HINT, read_json, training_numbers
 from placecell.training.logbook import read_training_metrics
 
@@ -137,12 +137,7 @@ def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) ->
         raise DataError(
             eval_json, f"the evaluation has no radius {missing} m", "keep 2, 9 and 18 in eval.radii"
         )
-    rows = schema.groups(s)
-    per_map = {
-        name: {radius_key(r): schema.value(mm, r, RECALL_1) for r in RADII}
-        for name, mm in rows.items()
-    }
-    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
+    everyone = pooled_recall(schema.groups(s))
     tr = training_numbers(run_dir)
     run_metrics = read_training_metrics(run_dir, REDO_HINT)
     head = run_metrics.get("head", {})
@@ -160,7 +155,7 @@ def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) ->
         "num_classes": tr["num_classes"],
         RECALL_1: {radius_key(r): schema.value(mean, r, RECALL_1) for r in RADII},
         "recall@1%": {radius_key(r): schema.value(mean, r, recall_key(pk)) for r in RADII},
-        POOLED: {radius_key(r): pooled(per_map, counts, radius_key(r)) for r in RADII},
+        POOLED: {radius_key(r): everyone.get(radius_key(r)) for r in RADII},
         "train_s": tr["train_s"],
         "samples_per_s": rate,
         "head_bytes_per_class": head.get("state_bytes_per_class")
