@@ -152,6 +152,13 @@ def test_numbers_equal_the_runs_retrievals(study: tuple[Path, dict]) -> None:
                 else:
                     assert got is None
                 assert e["pose"][rk]["n_queries"][m] == int(rows.sum())
+            # all queries: every scored val query once, whatever its map
+            every = np.array([s == "val" for s in ret.query_set])
+            every &= ret.positives_pose[:, list(ret.radii).index(r)] > 0
+            assert e["pose"][rk]["n_queries"]["all"] == int(every.sum())
+            assert e["pose"][rk]["recall@1"]["all"] == pytest.approx(
+                float(np.mean(ret.dist("pose")[every, 0] <= r))
+            )
         scored.append({rk: e["pose"][rk]["n_queries"] for rk in e["pose"]})
     assert all(s == scored[0] for s in scored)  # the same queries for every h and r
     assert sum(scored[0]["18"].values()) > 0

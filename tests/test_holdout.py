@@ -211,7 +211,7 @@ def test_every_number_is_recomputed_from_the_retrievals(study: tuple[Path, dict]
         "ensemble mean",
         "ensemble concat",
     ]
-    assert len(rows) == 6 * (len(MAPS) + 1) and rows[0][:3] == [
+    assert len(rows) == 6 * (len(MAPS) + 2) and rows[0][:3] == [
         HOLLAND,
         result["ood"][HOLLAND]["out-of-domain"]["n_queries"],
         "R@1 2 m",
@@ -219,7 +219,14 @@ def test_every_number_is_recomputed_from_the_retrievals(study: tuple[Path, dict]
     assert rows[4][3:] == [result["ood"][HOLLAND][c]["18"]["recall@1"] for c in columns[3:]]
     pcols, prows = paper_table(result)
     assert pcols[3:] == [ALL_MAPS, *map(holdout_name, MAPS), "ensemble-mean", "ensemble-concat"]
-    assert prows[-6][0] == "mean (MAR)"
+    assert prows[-12][0] == "mean (MAR)" and prows[-6][0] == "all queries"
+    # all queries: each map's Recall weighted by its matched queries, i.e. every query once
+    parts = [result["ood"][m]["out-of-domain"] for m in MAPS]
+    n = [p["n_queries"] for p in parts]
+    assert result["ood"]["all"]["out-of-domain"]["n_queries"] == sum(n)
+    assert result["ood"]["all"]["out-of-domain"]["18"]["recall@1"] == pytest.approx(
+        sum(k * p["18"]["recall@1"] for k, p in zip(n, parts) if k) / sum(n)
+    )
 
 
 def test_files_and_ensemble_description(study: tuple[Path, dict]) -> None:

@@ -28,6 +28,7 @@ from rich.text import Text
 from placecell.tables import fmt
 
 T = TypeVar("T")
+SHORT_LABEL = 16  # text cells up to this long are never wrapped by print_table
 
 
 def _console(stderr: bool = False) -> Console:
@@ -91,16 +92,19 @@ def track(
 def print_table(
     title: str, columns: Sequence[str], rows: Iterable[Sequence[Any]], caption: str | None = None
 ) -> None:
-    """Print a rich table to stdout; numbers are right-aligned."""
+    """Print a rich table to stdout; numbers are right-aligned, and short labels ("paper R@1 2 m")
+    keep their line when a wide table squeezes its columns."""
     table = Table(title=title, caption=caption, show_lines=False)
     rows = [list(r) for r in rows]
+    texts = [[fmt(v) for v in r] for r in rows]
     for i, col in enumerate(columns):
         numeric = bool(rows) and all(
             isinstance(r[i], (int, float)) for r in rows if r[i] is not None
         )
-        table.add_column(col, justify="right" if numeric else "left")
-    for r in rows:
-        table.add_row(*[fmt(v) for v in r])
+        label = min(max((len(t[i]) for t in texts), default=0), SHORT_LABEL)
+        table.add_column(col, justify="right" if numeric else "left", min_width=label)
+    for t in texts:
+        table.add_row(*t)
     console.print(table)
 
 

@@ -27,6 +27,7 @@ from typing import Any, TypedDict
 from placecell.errors import DataError
 
 MEAN = "mean"  # the key of the mean over maps beside the map names in reports
+ALL = "all"  # the key of the number over all queries pooled (:func:`pooled`) beside it
 PERCENT_KEYS = {"classes": "1%cls", "database": "1%db", "queries": "1%q"}
 """``eval.percent_of`` → the K name of its Recall@1 %."""
 PERCENT_LABELS = {
@@ -176,3 +177,31 @@ def groups(s: SetMetrics) -> dict[str, MapMetrics | MeanMetrics]:
 def value(group: MapMetrics | MeanMetrics, radius: float | str, key: str) -> float | None:
     """One number of a map (or the mean) at a radius; None where the radius or key is absent."""
     return group["radii"].get(radius_key(radius), {}).get(key)
+
+
+def pooled(
+    maps: dict[str, dict[str, float | None]], counts: dict[str, int | None], radius: str
+) -> float | None:
+    """Recall at ``radius`` over all queries rather than the mean over maps: each map's value
+    weighted by its queries. A map of three queries moves the mean over maps by a twelfth per
+    query, so methods are also compared on this steadier number."""
+    weights = {
+        m: counts[m]
+        for m in maps
+        if m != "mean" and counts.get(m) and maps[m].get(radius) is not None
+    }
+    if not weights:
+        return None
+    return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
+
+
+def pooled_recall(rows: dict[str, Any]) -> dict[str, float | None]:
+    """:func:`pooled` Recall@1 at every radius of a query set's maps and mean
+    (:func:`groups`)."""
+    recall = {
+        name: {rk: row.get(RECALL_1) for rk, row in mm.get("radii", {}).items()}
+        for name, mm in rows.items()
+    }
+    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
+    radii = sorted({rk for mm in recall.values() for rk in mm}, key=float)
+    return {rk: pooled(recall, counts, rk) for rk in radii}

@@ -43,7 +43,14 @@ from placecell.config import Config, load_config
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation import metrics as M
 from placecell.evaluation.retrievals_csv import read_csv
-from placecell.evaluation.schema import RECALL_1, radius_key, read_evaluation, recall_key
+from placecell.evaluation.schema import (
+    ALL,
+    RECALL_1,
+    pooled,
+    radius_key,
+    read_evaluation,
+    recall_key,
+)
 from placecell.studies import provenance
 from placecell.studies.cells_report import write_cells
 from placecell.studies.runner import EVAL_FOLDER, REDO_HINT, read_json
@@ -219,12 +226,15 @@ def score_run(csv_path: Path, query_set: str, radii: Sequence[float] = RADII) ->
 
 
 def _pick(s: dict[str, Any], rk: str, keys: Sequence[str]) -> dict[str, Any]:
-    """``{"n_queries": {map, "mean"}, key: {map, "mean"}}`` from one set of
-    :func:`placecell.evaluation.metrics.summarize`."""
+    """``{"n_queries": {map, "mean", "all"}, key: {map, "mean", "all"}}`` from one set of
+    :func:`placecell.evaluation.metrics.summarize`; ``all`` counts every query once
+    (:func:`~placecell.evaluation.schema.pooled`), ``mean`` every map once."""
     rows = {**s["maps"], "mean": s["mean"]}
     got = {"n_queries": {m: mm["n_queries"] for m, mm in rows.items()}}
     for key in keys:
         got[key] = {m: _finite(mm["radii"].get(rk, {}).get(key)) for m, mm in rows.items()}
+        got[key][ALL] = pooled({m: {rk: got[key][m]} for m in s["maps"]}, got["n_queries"], rk)
+    got["n_queries"][ALL] = sum(s["maps"][m]["n_queries"] for m in s["maps"])
     return got
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from placecell.evaluation.schema import RECALL_1, recall_key
+from placecell.evaluation.schema import ALL, RECALL_1, recall_key
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.tables import duration, markdown_table, plain
@@ -47,6 +47,7 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
         "metric",
         *maps,
         "mean",
+        ALL,
         "status",
     ]
     rows: list[list[Any]] = []
@@ -63,7 +64,9 @@ def table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
             duration(e.get("train_s")),
         ]
         for j, (view, rk, key, label) in enumerate(METRIC_ROWS):
-            values = [(e.get(view, {}).get(rk, {}).get(key) or {}).get(m) for m in [*maps, "mean"]]
+            values = [
+                (e.get(view, {}).get(rk, {}).get(key) or {}).get(m) for m in [*maps, "mean", ALL]
+            ]
             rows.append(
                 [*(head if j == 0 else [""] * len(head)), label, *values, status if j == 0 else ""]
             )
@@ -99,8 +102,9 @@ def render_markdown(result: dict[str, Any]) -> str:
         f"- {CAPTION.format(qset=result['query_set'])}",
         "- coarser cells trained beside h (`loss.levels`, scaled with h): "
         + (", ".join(f"{lv['multiple']:g} h (weight {lv['weight']:g})" for lv in levels) or "none"),
-        f"- queries scored by the R@1 / R@1 % rows: {counts or '–'} (mean = over the maps with "
-        "queries)",
+        f"- queries scored by the R@1 / R@1 % rows: {counts or '–'} (mean: over the maps with "
+        "queries, each map once, as the paper's MAR; all: every query once, so a map of "
+        "three queries cannot swing it)",
         "- classes, scans/class and matched queries: the split at that h (all maps); train time: "
         "the training loop's wall time (no validation, no checkpoints)",
         f"- machine: {provenance.describe(result['machine'])}",
@@ -117,8 +121,8 @@ def _align(column: str) -> str:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path:
-    """cells.png: mean Recall@1 at 2 m and 18 m against h (log axis), one line per r; dotted: the
-    paper's rule."""
+    """cells.png: Recall@1 over all queries at 2 m and 18 m against h (log axis), one line per r;
+    dotted: the paper's rule."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -134,8 +138,8 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             pts = sorted(
                 (
                     e["cell_size"],
-                    e["pose"][rk][RECALL_1]["mean"],
-                    e["cell"][rk][RECALL_1]["mean"],
+                    e["pose"][rk][RECALL_1].get(ALL),
+                    e["cell"][rk][RECALL_1].get(ALL),
                 )
                 for e in done
                 if e["radius"] == r
@@ -161,7 +165,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
         ax.set_xticks(sizes, [f"{h:g}" for h in sizes])
         ax.minorticks_off()
         ax.set_xlabel("cell size h (m)")
-        ax.set_title(f"Recall@1 within {rk} m, mean over maps")
+        ax.set_title(f"Recall@1 within {rk} m, all queries")
         ax.set_ylim(0, 1.02)
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:

@@ -29,6 +29,7 @@ from placecell.evaluation.schema import (
     PERCENT_KEYS,
     RECALL_1,
     groups,
+    pooled_recall,
     pr_key,
     query_set,
     read_evaluation,
@@ -99,34 +100,6 @@ def _pr_numbers(maps: dict[str, Any]) -> dict[str, Any]:
             **{k: sum(r.get(k) or 0 for r in rows) for k in PR_SUMS},
         }
     return out
-
-
-def pooled(
-    maps: dict[str, dict[str, float | None]], counts: dict[str, int | None], radius: str
-) -> float | None:
-    """Recall at ``radius`` over all queries rather than the mean over maps: each map's value
-    weighted by its queries. A map of three queries moves the mean over maps by a twelfth per
-    query, so methods are also compared on this steadier number."""
-    weights = {
-        m: counts[m]
-        for m in maps
-        if m != "mean" and counts.get(m) and maps[m].get(radius) is not None
-    }
-    if not weights:
-        return None
-    return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
-
-
-def pooled_recall(rows: dict[str, Any]) -> dict[str, float | None]:
-    """:func:`pooled` Recall@1 at every radius of a query set's maps and mean
-    (:func:`~placecell.evaluation.schema.groups`)."""
-    recall = {
-        name: {rk: row.get(RECALL_1) for rk, row in mm.get("radii", {}).items()}
-        for name, mm in rows.items()
-    }
-    counts = {name: mm.get("n_queries") for name, mm in rows.items()}
-    radii = sorted({rk for mm in recall.values() for rk in mm}, key=float)
-    return {rk: pooled(recall, counts, rk) for rk in radii}
 
 
 def eval_numbers(path: Path) -> dict[str, Any]:

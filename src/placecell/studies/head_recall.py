@@ -43,7 +43,6 @@ from placecell.evaluation.schema import (
 )
 from placecell.runs import atomic_write_json
 from placecell.studies import provenance
-from placecell.studies.compare_collect import pooled_recall
 from placecell.studies.runner import REDO_HINT, read_json, training_numbers
 from placecell.training.logbook import read_training_metrics
 
@@ -137,7 +136,7 @@ def run_numbers(point: Point, run_dir: Path, eval_json: Path, query_set: str) ->
         raise DataError(
             eval_json, f"the evaluation has no radius {missing} m", "keep 2, 9 and 18 in eval.radii"
         )
-    everyone = pooled_recall(schema.groups(s))
+    everyone = schema.pooled_recall(schema.groups(s))
     tr = training_numbers(run_dir)
     run_metrics = read_training_metrics(run_dir, REDO_HINT)
     head = run_metrics.get("head", {})

@@ -42,6 +42,8 @@ from placecell.data.base import Dataset
 from placecell.errors import ConfigError, DataError
 from placecell.evaluation.ensemble import AGGREGATIONS, EnsembleRetriever, Member, ensemble_split
 from placecell.evaluation.schema import (
+    ALL,
+    MEAN,
     PERCENT_KEYS,
     RECALL_1,
     Evaluation,
@@ -321,7 +323,11 @@ def collect(
             )
             for col, model, split in OOD_COLUMNS
         }
-    ood["mean"] = {col: mean_numbers([ood[m][col] for m in maps]) for col, _, _ in OOD_COLUMNS}
+    for group, weigh in ((MEAN, False), (ALL, True)):
+        ood[group] = {
+            col: mean_numbers([ood[m][col] for m in maps], pooled=weigh)
+            for col, _, _ in OOD_COLUMNS
+        }
     paper_models = [
         ALL_MAPS,
         *(holdout_name(m) for m in maps),
@@ -329,7 +335,11 @@ def collect(
     ]
     paper = {
         name: {model: numbers(loaded[eval_key(model, PAPER)], qset, name) for model in paper_models}
-        for name in [*all_maps, "mean"]
+        for name in [*all_maps, MEAN]
+    }
+    paper[ALL] = {
+        model: mean_numbers([paper[m][model] for m in all_maps if paper[m][model]], pooled=True)
+        for model in paper_models
     }
     first = loaded[eval_key(ALL_MAPS, PAPER)]
     return {
@@ -367,9 +377,12 @@ def collect(
     }
 
 
-def mean_numbers(parts: Sequence[dict[str, Any] | None]) -> dict[str, Any] | None:
-    """The unweighted mean over the held-out maps with matched queries of each Recall (MAR); None
-    when an evaluation is missing."""
+def mean_numbers(
+    parts: Sequence[dict[str, Any] | None], pooled: bool = False
+) -> dict[str, Any] | None:
+    """Over the maps with matched queries, each Recall's unweighted mean (MAR: every map once) or,
+    ``pooled``, its mean weighted by the maps' queries (every query once, so that a map of three
+    queries cannot swing it); None when an evaluation is missing."""
     if not parts or any(p is None for p in parts):
         return None
     parts = [
@@ -381,5 +394,10 @@ def mean_numbers(parts: Sequence[dict[str, Any] | None]) -> dict[str, Any] | Non
         out[rk] = {}
         for key in (RECALL_1, "recall@1%"):
             values = [p[rk][key] for p in parts]
-            out[rk][key] = None if not values or None in values else sum(values) / len(values)
+            weights = [p["n_queries"] if pooled else 1 for p in parts]
+            out[rk][key] = (
+                None
+                if not values or None in values
+                else sum(w * v for w, v in zip(weights, values)) / sum(weights)
+            )
     return out

@@ -14,12 +14,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from placecell.evaluation.schema import PERCENT_KEYS, PERCENT_LABELS, RECALL_1, radius_key
+from placecell.evaluation.schema import (
+    ALL,
+    MEAN,
+    PERCENT_KEYS,
+    PERCENT_LABELS,
+    RECALL_1,
+    radius_key,
+)
 from placecell.runs import atomic_write_json, atomic_write_text
 from placecell.studies import provenance
 from placecell.tables import MISSING, duration, fmt, markdown_table
 
 METRICS = ((RECALL_1, "R@1"), ("recall@1%", "R@1 %"))
+GROUP_LABELS = {MEAN: "mean (MAR)", ALL: "all queries"}
 PLOT_COLUMNS = ("in-domain", "out-of-domain", "ensemble mean", "ensemble concat")
 PLOT_RADII = (18.0, 2.0)
 
@@ -55,14 +63,18 @@ def ood_table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     """Per held-out map: in-domain, the fair pair, out-of-domain and the ensembles (see
     :func:`captions`)."""
     cols = list(result["ood_columns"])
-    return ["held-out map", "queries", "metric", *cols], _rows(result["ood"], cols)
+    return ["held-out map", "queries", "metric", *cols], _rows(_labelled(result["ood"]), cols)
 
 
 def paper_table(result: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
     """The paper split on every map: the all-maps model, each held-out model, the ensembles."""
     models = list(result["paper_models"])
-    groups = {("mean (MAR)" if k == "mean" else k): v for k, v in result["paper"].items()}
-    return ["map", "queries", "metric", *models], _rows(groups, models)
+    return ["map", "queries", "metric", *models], _rows(_labelled(result["paper"]), models)
+
+
+def _labelled(groups: dict[str, Any]) -> dict[str, Any]:
+    """The row groups with the two summaries named for the reader."""
+    return {GROUP_LABELS.get(k, k): v for k, v in groups.items()}
 
 
 def captions(result: dict[str, Any]) -> dict[str, str]:
@@ -83,14 +95,16 @@ def captions(result: dict[str, Any]) -> dict[str, str]:
         "trained on the other maps only, which never saw M; ensemble mean / concat: all held-out "
         "models together on M's holdout split — every member but one trained on M, so not "
         f"out-of-domain. Recall@1 % = {PERCENT_LABELS[pk]} of the split (paper split: all maps' "
-        "training cells; holdout split: the other maps'). mean: over held-out maps with matched "
-        "queries."
+        "training cells; holdout split: the other maps'). mean (MAR): over held-out maps with "
+        "matched queries, each map once; all queries: every held-out map's queries pooled, each "
+        "query once."
     )
     paper = (
         f"The paper split on every map ({qset} queries of map m against m's training scans, the "
         "earlier 90 %): all-maps model, each holdout-M model (on map M it is out-of-domain, "
         "marked † in holdout.md: its database there is scans it never saw), the ensembles of the "
-        "held-out models. mean (MAR) as in metrics.json: over maps with matched queries."
+        "held-out models. mean (MAR) as in metrics.json: over maps with matched queries, each map "
+        "once; all queries: every map's queries pooled, each query once."
     )
     return {"ood": ood, "paper": paper}
 
@@ -171,8 +185,8 @@ def render_markdown(result: dict[str, Any]) -> str:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path:
-    """Per held-out map (and the mean), Recall@1 bars at 18 m and 2 m: in-domain, out-of-domain,
-    ensembles."""
+    """Per held-out map (then the mean over maps and over all queries), Recall@1 bars at 18 m and
+    2 m: in-domain, out-of-domain, ensembles."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -181,14 +195,15 @@ def plot(result: dict[str, Any], path: Path) -> Path:
 
     from placecell.evaluation.plots import save_figure
 
-    groups = [*result["maps"], "mean"]
+    groups = [g for g in (*result["maps"], MEAN, ALL) if g in result["ood"]]
     fig, axes = plt.subplots(
         1, len(PLOT_RADII), figsize=(5.2 * len(PLOT_RADII), 4.2), dpi=110, sharey=True
     )
     width = 0.8 / len(PLOT_COLUMNS)
     x = np.arange(len(groups))
     n = [(result["ood"][g]["out-of-domain"] or {}).get("n_queries") for g in groups]
-    labels = [f"{g} (n={k})" if k is not None else g for g, k in zip(groups, n)]
+    names = [GROUP_LABELS.get(g, g) for g in groups]
+    labels = [f"{g} (n={k})" if k is not None else g for g, k in zip(names, n)]
     for ax, radius in zip(np.atleast_1d(axes), PLOT_RADII):
         rk = radius_key(radius)
         for i, col in enumerate(PLOT_COLUMNS):

@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from placecell.evaluation.schema import RECALL_1
+from placecell.evaluation.schema import RECALL_1, pooled
 from placecell.runs import atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.compare_collect import SCAN_CONTEXT, pooled
+from placecell.studies.compare_collect import SCAN_CONTEXT
 from placecell.studies.recipes import contrastive_twin
 
 RADII = ("9", "18")
@@ -55,7 +55,7 @@ def seconds_curve(method: dict[str, Any], radius: str) -> list[tuple[float, floa
 
 def pooled_end(run: dict[str, Any], radius: str) -> float | None:
     """Recall@1 at ``radius`` over all validation queries (not a mean over maps) at the end of a
-    run, from its last snapshot: :func:`~placecell.studies.compare_collect.pooled`."""
+    run, from its last snapshot: :func:`~placecell.evaluation.schema.pooled`."""
     curve = run.get("curve") or []
     maps = curve[-1].get("maps", {}) if curve else {}
     return pooled(maps, run.get("n_queries") or {}, radius)
