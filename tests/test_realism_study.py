@@ -10,7 +10,7 @@ import pytest
 
 from helpers import tiny_overrides
 from placecell.evaluation.evaluate import recompute_from_csv
-from placecell.studies.realism import PROTOCOLS, run_realism, variant
+from placecell.studies.realism import PROTOCOLS, all_key, run_realism, variant
 from placecell.studies.realism_report import (
     place_pictures,
     realism_table,
@@ -38,6 +38,13 @@ def test_realism_study_on_the_tiny_world(tmp_path):
             again = recompute_from_csv(out / name / f"scan-context-{protocol}" / "retrievals.csv")
             mean = again["sets"]["val"]["mean"]["radii"]
             assert row["scan_context"][protocol]["9"] == mean["9"]["recall@1"]
+            # all queries: each map's Recall weighted by its queries, i.e. every query once
+            maps = [m for m in again["sets"]["val"]["maps"].values() if m["n_queries"]]
+            hits = sum(m["n_queries"] * m["radii"]["9"]["recall@1"] for m in maps)
+            n = sum(m["n_queries"] for m in maps)
+            assert row["scan_context"][protocol][all_key(9.0)] == (
+                pytest.approx(hits / n) if n else None
+            )
     assert (
         rows["street"]["world"]["boxes_per_keyframe"] > rows["clean"]["world"]["boxes_per_keyframe"]
     )
@@ -50,6 +57,7 @@ def test_realism_study_on_the_tiny_world(tmp_path):
     assert sum(shares) == pytest.approx(1.0, abs=0.01)
     columns, table = realism_table(result)
     assert "autoplace R@1 9 m" in columns and len(table) == 2
+    assert columns[-2:] == ["paper R@1 9 m, all queries", "autoplace R@1 9 m, all queries"]
     text = write_realism(result, out).read_text()
     assert "| street |" in text and "| 0-1 m | same |" in text
     pictures = place_pictures(out, profile="tiny", location="boston-seaport")

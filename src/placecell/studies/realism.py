@@ -30,7 +30,14 @@ from placecell.console import info
 from placecell.data import open_dataset
 from placecell.evaluation.evaluate import recompute_from_csv
 from placecell.evaluation.scan_context import evaluate_scan_context
-from placecell.evaluation.schema import MEAN, RECALL_1, value
+from placecell.evaluation.schema import (
+    MEAN,
+    RECALL_1,
+    groups,
+    pooled_recall,
+    radius_key,
+    value,
+)
 from placecell.places.protocols import make_split
 from placecell.runs import RunDir
 from placecell.sim.realism import EFFECTS, Realism
@@ -40,7 +47,7 @@ from placecell.studies.realism_revisits import revisit_breakdown
 from placecell.studies.runner import REDO_HINT, ensure_run
 from placecell.training.logbook import read_training_metrics
 
-__all__ = ["run_realism", "score_world", "variant", "VARIANTS", "RADII", "OBJECTIVES"]
+__all__ = ["run_realism", "score_world", "variant", "all_key", "VARIANTS", "RADII", "OBJECTIVES"]
 
 RADII = (2.0, 9.0, 18.0)
 PROTOCOLS = ("paper", "autoplace")
@@ -58,10 +65,17 @@ def variant(name: str) -> Realism:
 
 
 def _recalls(eval_dir: Path, query_set: str) -> dict[str, float | None]:
-    """Mean Recall@1 at :data:`RADII`, recomputed from ``retrievals.csv``."""
-    metrics = recompute_from_csv(eval_dir / "retrievals.csv")
-    mean = metrics["sets"][query_set][MEAN]
-    return {f"{r:g}": value(mean, r, RECALL_1) for r in RADII}
+    """Recall@1 at :data:`RADII` recomputed from ``retrievals.csv``: the mean over maps under
+    ``"2"``, ``"9"``, ``"18"`` and over all queries, each once, under :func:`all_key`."""
+    s = recompute_from_csv(eval_dir / "retrievals.csv")["sets"][query_set]
+    everyone = pooled_recall(groups(s))
+    out = {f"{r:g}": value(s[MEAN], r, RECALL_1) for r in RADII}
+    return out | {all_key(r): everyone.get(radius_key(r)) for r in RADII}
+
+
+def all_key(radius: float) -> str:
+    """The key of Recall@1 over all queries at ``radius`` beside the mean over maps."""
+    return f"all {radius:g}"
 
 
 def _scan_context(root: Path, protocol: str, out: Path) -> None:

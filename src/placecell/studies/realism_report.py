@@ -19,16 +19,18 @@ from placecell.sim.realism import Realism
 from placecell.sim.render import DateSensor
 from placecell.sim.traffic import SceneTraffic
 from placecell.sim.world import World
-from placecell.studies.realism import OBJECTIVES, PROTOCOLS, RADII
+from placecell.studies.realism import OBJECTIVES, PROTOCOLS, RADII, all_key
 from placecell.tables import fmt, markdown_table
 
 __all__ = ["realism_table", "revisits_table", "training_lines", "write_realism", "place_pictures"]
 
 
 def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    """One row per variant and method: Recall@1 at 2, 9 and 18 m under each protocol."""
+    """One row per variant and method: Recall@1 at 2, 9 and 18 m under each protocol (mean over
+    maps), then at the goals' 9 m over all queries, each once."""
     columns = ["world", "method", "points / sweep", "boxes / keyframe", "paper: unmatched val"]
     columns += [f"{p} R@1 {r:g} m" for p in PROTOCOLS for r in RADII]
+    columns += [f"{p} R@1 9 m, all queries" for p in PROTOCOLS]
     rows = []
     for name, row in result.get("variants", {}).items():
         world = row.get("world", {})
@@ -38,6 +40,7 @@ def realism_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                 methods[f"lite, {objective}"] = row["models"][objective]
         for k, (method, scores) in enumerate(methods.items()):
             cells = [fmt(scores.get(p, {}).get(f"{r:g}")) for p in PROTOCOLS for r in RADII]
+            cells += [fmt(scores.get(p, {}).get(all_key(9.0))) for p in PROTOCOLS]
             t1 = row.get("table1", {})
             first = [
                 name,
