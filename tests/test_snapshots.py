@@ -11,8 +11,10 @@ import pytest
 import torch
 
 from helpers import STEPS_PER_EPOCH, make_loop_world, tiny_config
+from placecell.errors import ConfigError
 from placecell.models.trained import load_checkpoint, load_trained
 from placecell.training.loop import train
+from placecell.training.optim import freeze_encoder
 from placecell.training.snapshots import read_snapshots, record_snapshot, snapshot_path
 
 
@@ -130,6 +132,33 @@ def test_frozen_batchnorm_keeps_its_initial_statistics_and_trains_the_rest(
     assert all(not torch.equal(frozen["model"][k], init["model"][k]) for k in affine)  # γ trains
     weights = [k for k in init["model"] if k.endswith(".weight") and k not in affine]
     assert all(not torch.equal(frozen["model"][k], init["model"][k]) for k in weights)
+
+
+def test_trainable_embedding_keeps_the_random_encoder_and_trains_its_last_layer(
+    world: Path, tmp_path: Path
+) -> None:
+    init = load_checkpoint(train(tiny_config(world, tmp_path / "a", "train.max_steps=0")))[1]
+    run = train(
+        tiny_config(
+            world,
+            tmp_path / "b",
+            "train.max_steps=3",
+            "train.val_every=0",
+            "train.trainable=embedding",
+        )
+    )
+    got = load_checkpoint(run)[1]["model"]
+    last = ("encoder.embedding.weight", "encoder.embedding.bias")
+    kept = [k for k in init["model"] if k.startswith("encoder.") and k not in last]
+    assert kept and all(torch.equal(got[k], init["model"][k]) for k in kept)  # weights and stats
+    assert all(not torch.equal(got[k], init["model"][k]) for k in last)
+    assert not torch.equal(got["head.weight"], init["model"]["head.weight"])
+    assert load_checkpoint(run)[1]["config"]["train"]["trainable"] == "embedding"
+
+
+def test_trainable_embedding_needs_a_last_linear_layer() -> None:
+    with pytest.raises(ConfigError, match="train.trainable.*linear `embedding`.*trainable=all"):
+        freeze_encoder(torch.nn.Sequential(torch.nn.Linear(3, 4)))
 
 
 def test_max_steps_zero_saves_the_untrained_model(world: Path, tmp_path: Path) -> None:

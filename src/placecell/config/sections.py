@@ -169,6 +169,12 @@ class TrainConfig(_Section):
         "(the paper); frozen: every BatchNorm keeps its initial statistics (mean 0, var 1) and "
         "only its affine γ, β train",
     )
+    trainable: Literal["all", "embedding"] = Field(
+        "all",
+        description="all: every weight trains (the paper); embedding: only the encoder's last "
+        "linear layer and the decoders train, on the encoder's initial (random) features with "
+        "its BatchNorms at their initial statistics",
+    )
     objective: Literal["classification", "contrastive"] = Field(
         "classification",
         description="masked cross-entropy over cells (paper) or triplet loss (contrastive section)",

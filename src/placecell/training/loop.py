@@ -41,7 +41,12 @@ from placecell.training import checkpoint as ck
 from placecell.training import distributed
 from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
-from placecell.training.optim import build_optimizers, build_scheduler, freeze_batchnorm
+from placecell.training.optim import (
+    build_optimizers,
+    build_scheduler,
+    freeze_batchnorm,
+    freeze_encoder,
+)
 from placecell.training.progress import (
     RUNNING_ZERO,
     VAL_METRIC,
@@ -100,6 +105,8 @@ class Trainer:
 
         heads = classes.num_classes if cfg.train.has_decoder else None
         self.model = build_model(cfg.model, heads, seed=cfg.train.seed).to(device)
+        if cfg.train.trainable == "embedding":
+            freeze_encoder(self.model.encoder)
         self.objective = build_objective(cfg, classes, self.model.embedding_dim).to(device)
         scans = TrainScans(
             self.dataset,
@@ -171,7 +178,7 @@ class Trainer:
         cfg, prog, book = self.cfg.train, self.prog, self.book
         start_epoch(self.loader, epoch, skip_batches=prog.epoch_step)
         self.net.train()
-        if cfg.batchnorm == "frozen":
+        if cfg.batchnorm == "frozen" or cfg.trainable == "embedding":
             freeze_batchnorm(self.net)
         per_step = cfg.batch_size * self.dist.world_size
         seen, others = 0, []

@@ -12,6 +12,7 @@ import math
 import torch
 
 from placecell.config import TrainConfig
+from placecell.errors import ConfigError
 from placecell.models.partial_fc import RowAdam, RowSGD
 from placecell.models.partial_fc.sparse_optim import RowStore
 
@@ -55,7 +56,7 @@ def build_optimizers(
     """
     head = [p for m in (model.head, extra) if m is not None for p in m.parameters()]
     mine = {id(p) for p in head}
-    body = [p for p in model.parameters() if id(p) not in mine]
+    body = [p for p in model.parameters() if id(p) not in mine and p.requires_grad]
     lr, wd = head_lr_wd(cfg)
     if cfg.head_optimizer == "sgd" and head:
         sgd = torch.optim.SGD(head, lr=lr, momentum=cfg.momentum, weight_decay=wd)
@@ -127,3 +128,22 @@ def freeze_batchnorm(model: torch.nn.Module) -> None:
     for m in model.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
             m.eval()
+
+
+def freeze_encoder(encoder: torch.nn.Module) -> None:
+    """Keep every weight of ``encoder`` but its last linear layer (``encoder.embedding``) at its
+    initial value (``train.trainable=embedding``), so that training learns a projection of the
+    initial random features instead of replacing them: a random PointNet++ retrieves well on its
+    own, and its BatchNorms at their initial statistics are what keeps it so (the caller puts
+    them in eval mode with :func:`freeze_batchnorm`)."""
+    last = getattr(encoder, "embedding", None)
+    if not isinstance(last, torch.nn.Linear):
+        raise ConfigError(
+            "train.trainable",
+            f"embedding needs an encoder whose last layer is a linear `embedding`; "
+            f"{type(encoder).__name__} has none",
+            "use train.trainable=all with this encoder",
+        )
+    keep = {id(p) for p in last.parameters()}
+    for p in encoder.parameters():
+        p.requires_grad_(id(p) in keep)
