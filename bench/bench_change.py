@@ -31,6 +31,7 @@ from unittest import mock
 
 import sensitivity
 from placecell.sim import street, traffic, works
+from placecell.studies.realism import all_key
 
 
 def _scaled(scale: float) -> dict[str, tuple[int, ...]]:
@@ -80,10 +81,12 @@ COLUMNS = [
     "Scan Context, paper R@1 2 m",
     "Scan Context, paper R@1 9 m",
     "Scan Context, autoplace R@1 9 m",
+    "Scan Context, paper R@1 9 m, all queries",
+    "Scan Context, autoplace R@1 9 m, all queries",
 ]
 
 
-def row(v: dict) -> list[float]:
+def row(v: dict) -> list[float | None]:
     sc = v["scan_context"]
     return [
         v["world"]["boxes_per_keyframe"],
@@ -91,11 +94,13 @@ def row(v: dict) -> list[float]:
         sc["paper"]["2"],
         sc["paper"]["9"],
         sc["autoplace"]["9"],
+        sc["paper"].get(all_key(9.0)),  # worlds scored before the pooled numbers have none
+        sc["autoplace"].get(all_key(9.0)),
     ]
 
 
 def fmt(v: list[float | None]) -> list[str]:
-    return sensitivity.fmt(v, [1, 2, 3, 3, 3])
+    return sensitivity.fmt(v, [1, 2, 3, 3, 3, 3, 3])
 
 
 def table(done: dict, seeds: list[int], grid: list[str]) -> list[list[str]]:

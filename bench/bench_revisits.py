@@ -25,6 +25,7 @@ from unittest import mock
 
 import sensitivity
 from placecell.sim import drives
+from placecell.studies.realism import all_key
 
 
 def parse_grid(text: str) -> list[tuple[float, float]]:
@@ -61,10 +62,12 @@ COLUMNS = [
     "autoplace: nearest 3-9 m, other way",
     "Scan Context, paper R@1 9 m",
     "Scan Context, autoplace R@1 9 m",
+    "Scan Context, paper R@1 9 m, all queries",
+    "Scan Context, autoplace R@1 9 m, all queries",
 ]
 
 
-def row(v: dict) -> list[float]:
+def row(v: dict) -> list[float | None]:
     sc = v["scan_context"]
     return [
         v["table1"]["val_unmatched_share"],
@@ -72,6 +75,8 @@ def row(v: dict) -> list[float]:
         share(v["revisits"], "3-9", "opposite"),
         sc["paper"]["9"],
         sc["autoplace"]["9"],
+        sc["paper"].get(all_key(9.0)),  # worlds scored before the pooled numbers have none
+        sc["autoplace"].get(all_key(9.0)),
     ]
 
 
@@ -88,7 +93,7 @@ def table(done: dict, seeds: list[int], grid: list[tuple[float, float]]) -> list
 
 
 def fmt(v: list[float | None]) -> list[str]:
-    return sensitivity.fmt(v, [2, 2, 2, 3, 3])
+    return sensitivity.fmt(v, [2, 2, 2, 3, 3, 3, 3])
 
 
 def main() -> None:
