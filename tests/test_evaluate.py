@@ -131,7 +131,18 @@ def test_evaluate_end_to_end_writes_everything_and_recomputes(world, model, tmp_
     md = (out / "metrics.md").read_text()
     assert "| Recall@1 |" in md and "town" in md and "mean" in md
     cols, rows = table_rows(result, "val")
-    assert cols[0] == "map" and [r[0] for r in rows] == ["town", "village", "mean (MAR)"]
+    assert cols[0] == "map" and [r[0] for r in rows] == [
+        "town",
+        "village",
+        "mean (MAR)",
+        "all queries",
+    ]
+    # all queries: every matched val query once, by hand from the CSV (pose distance here)
+    every = np.array([q == "val" for q in ret.query_set]) & ret.matched
+    r18 = list(ret.radii).index(18.0)
+    hits = ret.dist(result["metrics"]["distance"])[every, 0] <= 18.0
+    assert rows[-1][1] == int(every.sum()) and rows[-1][3 + r18] == pytest.approx(hits.mean())
+    assert "| Recall@1 |" in md and "all queries |" in md
 
 
 def test_evaluate_on_nuscenes_tables_with_test_queries(tmp_path: Path, model):

@@ -11,11 +11,13 @@ from __future__ import annotations
 from typing import Any
 
 from placecell.evaluation.schema import (
+    ALL_QUERIES,
     CHANCE_1,
     F1MAX,
     PERCENT_KEYS,
     PERCENT_LABELS,
     RECALL_1,
+    pooled_recall,
     radius_key,
     recall_key,
 )
@@ -30,8 +32,8 @@ def headline_radius(radii: list[float]) -> str:
 
 
 def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[list[Any]]]:
-    """Columns and rows (maps, then mean) of the console summary: Recall@1 at every radius,
-    Recall@1 %."""
+    """Columns and rows (maps, the mean over maps, then all queries pooled) of the console
+    summary: Recall@1 at every radius, Recall@1 %."""
     m = result["metrics"]
     pk = PERCENT_KEYS[result.get("percent_of", "classes")]
     radii = [radius_key(r) for r in m["radii"]]
@@ -47,7 +49,7 @@ def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[li
     ]
     s = m["sets"][query_set]
     rows = []
-    for name, mm in [*s["maps"].items(), ("mean (MAR)", s["mean"])]:
+    for name, mm in [*s["maps"].items(), ("mean (MAR)", s["mean"]), (ALL_QUERIES, pooled_set(s))]:
         rr = mm.get("radii", {})
         get = lambda r, key, rr=rr: rr.get(r, {}).get(key)  # noqa: E731
         rows.append(
@@ -64,23 +66,42 @@ def table_rows(result: dict, query_set: str = "val") -> tuple[list[str], list[li
     return cols, rows
 
 
+def pooled_set(s: dict) -> dict[str, Any]:
+    """A query set's rates over all its queries, each once (maps weighted by their matched
+    queries), shaped like its mean: ``n_queries`` / ``n_unmatched`` summed, and ``radii`` with
+    Recall@K, Recall@1 % and chance@1 (F1max is no per-query rate and is left out)."""
+    maps = s["maps"].values()
+    rows = {**s["maps"], "mean": s["mean"]}
+    keys = {k for mm in maps for row in mm.get("radii", {}).values() for k in row}
+    rates = sorted(k for k in keys if k.startswith(("recall@", "chance@")))
+    by_key = {k: pooled_recall(rows, k) for k in rates}
+    radii = sorted({rk for v in by_key.values() for rk in v}, key=float)
+    return {
+        "n_queries": sum(mm["n_queries"] for mm in maps),
+        "n_unmatched": sum(mm["n_unmatched"] for mm in maps),
+        "radii": {rk: {k: by_key[k].get(rk) for k in rates} for rk in radii},
+    }
+
+
 def _set_lines(qset: str, s: dict, m: dict, pk: str) -> list[str]:
     """The two tables of one query set: the paper's layout at the headline radius, then all."""
     maps = list(s["maps"])
-    columns = ["", "", *maps, "mean"]
+    columns = ["", "", *maps, "mean", ALL_QUERIES]
     mean = s["mean"].get("radii", {})
+    everyone = pooled_set(s)
 
     def cell(rk: str, key: str) -> list[Any]:
-        return [s["maps"][n]["radii"][rk].get(key) for n in maps] + [mean.get(rk, {}).get(key)]
+        summary = [mean.get(rk, {}).get(key), everyone["radii"].get(rk, {}).get(key)]
+        return [s["maps"][n]["radii"][rk].get(key) for n in maps] + summary
 
-    def per_map(field: Any) -> list[Any]:
-        return [field(s["maps"][n]) for n in maps] + [None]
+    def per_map(field: Any, total: Any = None) -> list[Any]:
+        return [field(s["maps"][n]) for n in maps] + [None, total]
 
     hk = headline_radius(m["radii"])
     paper = [["Recall@1", "", *cell(hk, RECALL_1)], ["Recall@1 %", "", *cell(hk, recall_key(pk))]]
     every = [
-        ["queries N′", "", *per_map(lambda x: x["n_queries"])],
-        ["unmatched", "", *per_map(lambda x: x["n_unmatched"])],
+        ["queries N′", "", *per_map(lambda x: x["n_queries"], everyone["n_queries"])],
+        ["unmatched", "", *per_map(lambda x: x["n_unmatched"], everyone["n_unmatched"])],
         ["database", "", *per_map(lambda x: x["db_size"])],
     ]
     for key, label in [("1%cls", "classes"), ("1%db", "database"), ("1%q", "queries")]:

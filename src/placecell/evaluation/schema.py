@@ -28,6 +28,7 @@ from placecell.errors import DataError
 
 MEAN = "mean"  # the key of the mean over maps beside the map names in reports
 ALL = "all"  # the key of the number over all queries pooled (:func:`pooled`) beside it
+ALL_QUERIES = "all queries"  # how tables name that number
 PERCENT_KEYS = {"classes": "1%cls", "database": "1%db", "queries": "1%q"}
 """``eval.percent_of`` → the K name of its Recall@1 %."""
 PERCENT_LABELS = {
@@ -195,11 +196,11 @@ def pooled(
     return sum(w * maps[m][radius] for m, w in weights.items()) / sum(weights.values())
 
 
-def pooled_recall(rows: dict[str, Any]) -> dict[str, float | None]:
-    """:func:`pooled` Recall@1 at every radius of a query set's maps and mean
-    (:func:`groups`)."""
+def pooled_recall(rows: dict[str, Any], key: str = RECALL_1) -> dict[str, float | None]:
+    """:func:`pooled` Recall@1 (or another per-query rate, ``key``) at every radius of a query
+    set's maps and mean (:func:`groups`)."""
     recall = {
-        name: {rk: row.get(RECALL_1) for rk, row in mm.get("radii", {}).items()}
+        name: {rk: row.get(key) for rk, row in mm.get("radii", {}).items()}
         for name, mm in rows.items()
     }
     counts = {name: mm.get("n_queries") for name, mm in rows.items()}

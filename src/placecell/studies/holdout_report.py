@@ -16,6 +16,7 @@ from typing import Any
 
 from placecell.evaluation.schema import (
     ALL,
+    ALL_QUERIES,
     MEAN,
     PERCENT_KEYS,
     PERCENT_LABELS,
@@ -27,7 +28,7 @@ from placecell.studies import provenance
 from placecell.tables import MISSING, duration, fmt, markdown_table
 
 METRICS = ((RECALL_1, "R@1"), ("recall@1%", "R@1 %"))
-GROUP_LABELS = {MEAN: "mean (MAR)", ALL: "all queries"}
+GROUP_LABELS = {MEAN: "mean (MAR)", ALL: ALL_QUERIES}
 PLOT_COLUMNS = ("in-domain", "out-of-domain", "ensemble mean", "ensemble concat")
 PLOT_RADII = (18.0, 2.0)
 
