@@ -18,6 +18,7 @@ from placecell.evaluation.evaluate import evaluate, recompute_from_csv
 from placecell.evaluation.markdown import table_rows
 from placecell.evaluation.retrieval import EmbedSettings, quick_recall
 from placecell.evaluation.retrievals_csv import read_csv
+from placecell.evaluation.schema import pooled
 from placecell.models import build_model
 from placecell.places.protocols import make_split
 
@@ -386,3 +387,11 @@ def test_cli_localize_refuses_an_index_of_another_model(run_dir, world, tmp_path
     )
     assert isinstance(res.exception, DataError)
     assert str(tmp_path / "idx") in str(res.exception) and "placecell index" in str(res.exception)
+
+
+def test_pooled_weights_maps_by_their_queries_and_skips_empty_ones() -> None:
+    maps = {"a": {"18": 1.0}, "b": {"18": 0.0}, "c": {"18": None}, "d": {"18": 0.5}, "mean": {}}
+    counts = {"a": 3, "b": 1, "c": 5, "d": 0, "mean": 9}
+    assert pooled(maps, counts, "18") == pytest.approx(0.75)  # 3 of 4 queries; c and d skipped
+    assert pooled({"c": {"18": None}}, {"c": 5}, "18") is None
+    assert pooled({"a": {"18": 1.0}}, {"a": 0}, "18") is None

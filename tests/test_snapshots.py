@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from helpers import STEPS_PER_EPOCH, make_loop_world, tiny_config
-from placecell.errors import ConfigError
+from placecell.errors import CheckpointError, ConfigError
 from placecell.models.trained import load_checkpoint, load_trained
 from placecell.training.loop import train
 from placecell.training.optim import freeze_encoder
@@ -154,6 +154,14 @@ def test_trainable_embedding_keeps_the_random_encoder_and_trains_its_last_layer(
     assert all(not torch.equal(got[k], init["model"][k]) for k in last)
     assert not torch.equal(got["head.weight"], init["model"]["head.weight"])
     assert load_checkpoint(run)[1]["config"]["train"]["trainable"] == "embedding"
+    # it resumes with its own config and refuses one that trains other weights
+    done = train(
+        tiny_config(world, tmp_path / "b", "train.val_every=0", "train.trainable=embedding"),
+        resume=run,
+    )
+    assert metrics(done)["status"] == "finished"
+    with pytest.raises(CheckpointError, match="train.trainable=embedding, this run asks for all"):
+        train(tiny_config(world, tmp_path / "b", "train.val_every=0"), resume=run)
 
 
 def test_trainable_embedding_needs_a_last_linear_layer() -> None:

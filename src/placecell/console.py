@@ -28,7 +28,7 @@ from rich.text import Text
 from placecell.tables import fmt
 
 T = TypeVar("T")
-SHORT_LABEL = 16  # text cells up to this long are never wrapped by print_table
+SHORT_LABEL = 16  # text columns no wider than this keep their lines where the table has room
 
 
 def _console(stderr: bool = False) -> Console:
@@ -97,12 +97,17 @@ def print_table(
     table = Table(title=title, caption=caption, show_lines=False)
     rows = [list(r) for r in rows]
     texts = [[fmt(v) for v in r] for r in rows]
-    for i, col in enumerate(columns):
-        numeric = bool(rows) and all(
-            isinstance(r[i], (int, float)) for r in rows if r[i] is not None
-        )
-        label = min(max((len(t[i]) for t in texts), default=0), SHORT_LABEL)
-        table.add_column(col, justify="right" if numeric else "left", min_width=label)
+    numeric = [
+        bool(rows) and all(isinstance(r[i], (int, float)) for r in rows if r[i] is not None)
+        for i in range(len(columns))
+    ]
+    widest = [max((len(t[i]) for t in texts), default=0) for i in range(len(columns))]
+    labels = [0 if num or w > SHORT_LABEL else w for num, w in zip(numeric, widest)]
+    unbroken = sum(w if num else label for num, w, label in zip(numeric, widest, labels))
+    if unbroken + 3 * len(columns) + 1 > console.width:  # no room: let rich wrap the labels
+        labels = [0] * len(columns)
+    for col, num, label in zip(columns, numeric, labels):
+        table.add_column(col, justify="right" if num else "left", min_width=label or None)
     for t in texts:
         table.add_row(*t)
     console.print(table)

@@ -2,8 +2,8 @@
 
 Both read the dict that :func:`placecell.evaluation.evaluate.evaluate` returns (metrics.json's
 content). ``metrics.md`` has, per query set, the paper's table (rows Recall@1 and Recall@1 %,
-columns the maps and their mean, at 18 m), then every number at every radius, each radius a row
-group.
+columns the maps, their mean and all queries pooled, at 18 m), then every number at every radius,
+each radius a row group.
 """
 
 from __future__ import annotations

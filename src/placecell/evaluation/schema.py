@@ -189,7 +189,7 @@ def pooled(
     weights = {
         m: counts[m]
         for m in maps
-        if m not in (MEAN, ALL) and counts.get(m) and maps[m].get(radius) is not None
+        if m != MEAN and counts.get(m) and maps[m].get(radius) is not None
     }
     if not weights:
         return None

@@ -85,9 +85,7 @@ def render_markdown(result: dict[str, Any]) -> str:
     columns, rows = table(result)
     done = sum(e["status"] == "done" for e in result["entries"])
     counts = "; ".join(
-        f"{rk} m: "
-        + ", ".join(f"{m} {q[m]}" for m in result["maps"] if m in q)
-        + f", all {q['mean']}"
+        f"{rk} m: " + ", ".join(f"{m} {q[m]}" for m in result["maps"] if m in q) + f", all {q[ALL]}"
         for rk, q in scored_queries(result).items()
     )
     levels = result.get("levels", [])

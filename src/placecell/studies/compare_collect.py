@@ -25,6 +25,7 @@ import numpy as np
 
 from placecell import __version__
 from placecell.evaluation.schema import (
+    ALL,
     F1MAX,
     PERCENT_KEYS,
     RECALL_1,
@@ -119,7 +120,7 @@ def eval_numbers(path: Path) -> dict[str, Any]:
         "percent_of": ev.get("percent_of"),
         "n_queries": {name: mm.get("n_queries") for name, mm in rows.items()},
         RECALL_1: pick(RECALL_1),
-        POOLED: {"all": pooled_recall(rows)},
+        POOLED: {ALL: pooled_recall(rows)},
         "recall@1%": pick(recall_key(pk)),
         "f1max": pick(F1MAX),
         "pr": _pr_numbers(s["maps"]),

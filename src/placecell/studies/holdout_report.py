@@ -42,8 +42,8 @@ def holdout_name(map_name: str) -> str:
 
 
 def _rows(groups: dict[str, dict[str, Any]], columns: list[str]) -> list[list[Any]]:
-    """Per row group (a map, then "mean") a row per radius × metric: name, queries, metric, the
-    columns' values."""
+    """Per row group (a map, then the mean over maps and all queries) a row per radius × metric:
+    name, queries, metric, the columns' values."""
     rows: list[list[Any]] = []
     for name, by_col in groups.items():
         first = next((v for v in by_col.values() if v is not None), None)

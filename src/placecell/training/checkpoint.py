@@ -88,11 +88,11 @@ def check_compatible(path: Path, ckpt: dict[str, Any], cfg: Config, classes: Cla
         )
     pairs = [
         (f"train.{k}", getattr(old_cfg.train, k), getattr(cfg.train, k))
-        for k in ("head", "extra_classes", "head_optimizer")
+        for k in ("head", "extra_classes", "head_optimizer", "trainable", "batchnorm")
     ]
     old_levels = [lv.model_dump() for lv in old_cfg.loss.levels]
     pairs.append(("loss.levels", old_levels, [lv.model_dump() for lv in cfg.loss.levels]))
-    for key, old, new in pairs:  # the shape of the class heads and their optimiser
+    for key, old, new in pairs:  # the class heads, what trains, and their optimisers
         if old != new:
             raise CheckpointError(
                 path,
