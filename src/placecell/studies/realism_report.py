@@ -98,7 +98,8 @@ def write_realism(result: dict[str, Any], out: Path) -> Path:
         "# Realism: what each street effect costs",
         "",
         f"World profile `{result.get('profile')}`, seed {result.get('seed')}; "
-        f"{result.get('query_set')} queries, mean over maps, Recall@1 by exact pose. "
+        f"{result.get('query_set')} queries, Recall@1 by exact pose, mean over maps (the last "
+        "two columns: over all queries, each once). "
         "`no-X` is the street world without effect X. Models (where a row has them): the lite "
         f"config, `{' '.join(result.get('model_overrides', []))}`, scored on `last.pt`.",
         "",
