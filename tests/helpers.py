@@ -132,24 +132,42 @@ def history(run: Path) -> list[dict]:
 LAUNCHER = "import sys\nfrom placecell.cli import main\nsys.argv[0] = 'placecell'\nmain()\n"
 
 
-def torchrun(tmp_path: Path, *args: str) -> str:
-    """``torchrun --standalone --nproc_per_node 2 placecell ARGS``; returns stdout, fails with the
-    logs."""
-    launcher = tmp_path / "launch.py"
-    launcher.write_text(LAUNCHER)
+# gloo's worker threads can abort a rank while the process group is torn down (std::terminate on a
+# joinable thread, SIGABRT), now and then on these CPUs after the work itself is done; the
+# launch is then tried once more from a clean slate, and any other failure fails at once
+GLOO_TEARDOWN_ABORT = "terminate called without an active exception"
+
+
+def launch_two_ranks(
+    script: Path, *args: str, env: dict, cwd: Path | None = None, fresh: Path | None = None
+) -> str:
+    """``torchrun --standalone --nproc_per_node 2 SCRIPT ARGS``: stdout, or a failure with the
+    logs; ``fresh`` (a folder the launch creates) is removed before the one retry."""
     exe = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
-    env = {**os.environ, "PLACECELL_QUIET": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(
-        [exe, "--standalone", "--nproc_per_node", "2", str(launcher), *args],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=tmp_path,
-    )
+    for attempt in range(2):
+        proc = subprocess.run(
+            [exe, "--standalone", "--nproc_per_node", "2", str(script), *args],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=cwd,
+        )
+        if proc.returncode == 0 or attempt or GLOO_TEARDOWN_ABORT not in proc.stderr:
+            break
+        if fresh is not None:
+            shutil.rmtree(fresh, ignore_errors=True)
     # both ranks exited cleanly
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc.stdout
+
+
+def torchrun(tmp_path: Path, *args: str, fresh: Path | None = None) -> str:
+    """``placecell ARGS`` on two torchrun ranks (see :func:`launch_two_ranks`)."""
+    launcher = tmp_path / "launch.py"
+    launcher.write_text(LAUNCHER)
+    env = {**os.environ, "PLACECELL_QUIET": "1", "OMP_NUM_THREADS": "1"}
+    return launch_two_ranks(launcher, *args, env=env, cwd=tmp_path, fresh=fresh)
 
 
 # Partial FC -------------------------------------------------------------------------------------

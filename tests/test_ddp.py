@@ -25,7 +25,7 @@ def ddp_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]
     np.save(world / "loop-b_1_05.npy", bad)  # every epoch one rank or the other draws it
     cfg_file = tmp / "cfg.yaml"
     cfg_file.write_text(dump(tiny_config(world, tmp / "runs", "train.log_every=1")))
-    out = torchrun(tmp, "train", "--config", str(cfg_file))
+    out = torchrun(tmp, "train", "--config", str(cfg_file), fresh=tmp / "runs")
     assert out.count("run folder:") == 1  # rank 0 speaks for the job
     runs = [p for p in (tmp / "runs").iterdir() if p.name != "latest"]
     assert len(runs) == 1  # only rank 0 created a folder

@@ -9,14 +9,12 @@ one-process head (no process group) fed the concatenated batch.
 from __future__ import annotations
 
 import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import torch
 
-from helpers import restricted_reference
+from helpers import launch_two_ranks, restricted_reference
 from placecell.models.partial_fc import PartialFCHead, RowAdam, reshard
 from placecell.models.partial_fc.scale_layouts import grid_layout
 
@@ -74,16 +72,8 @@ def worker(out: Path) -> None:
 
 
 def test_two_gloo_ranks_match_one_process(tmp_path: Path) -> None:
-    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parent)}
-    proc = subprocess.run(
-        [torchrun, "--standalone", "--nproc_per_node", "2", __file__, str(tmp_path)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    launch_two_ranks(Path(__file__), str(tmp_path), env=env)
     ranks = [torch.load(tmp_path / f"rank{r}.pt") for r in range(2)]
     emb, labels = global_batch()
     for case, (margin, rate) in enumerate(CASES):
