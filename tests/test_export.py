@@ -30,8 +30,31 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run / "checkpoints" / "last.pt"
 
 
+@pytest.fixture(scope="module")
+def neck_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("export-neck")
+    world = make_loop_world(root / "world")
+    run = train(
+        tiny_config(
+            world, root / "runs", "train.epochs=1", "train.val_every=0", "model.neck=batchnorm"
+        )
+    )
+    return run / "checkpoints" / "last.pt"
+
+
 @pytest.mark.parametrize("fmt,suffix", [("onnx", "onnx"), ("torchscript", "ts")])
 def test_exported_model_gives_the_checkpoints_embeddings(checkpoint, tmp_path, fmt, suffix):
+    check_export(checkpoint, tmp_path, fmt, suffix)
+
+
+@pytest.mark.parametrize("fmt,suffix", [("onnx", "onnx"), ("torchscript", "ts")])
+def test_an_exported_model_carries_the_embedding_neck(neck_checkpoint, tmp_path, fmt, suffix):
+    assert load_trained(neck_checkpoint).model.neck is not None
+    check_export(neck_checkpoint, tmp_path, fmt, suffix)
+
+
+def check_export(checkpoint: Path, tmp_path: Path, fmt: str, suffix: str) -> None:
+    """Export through the CLI; the exported model embeds as the checkpoint does, at any batch."""
     res = CliRunner().invoke(
         app,
         [

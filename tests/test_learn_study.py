@@ -46,7 +46,10 @@ def test_plan_gives_contrastive_the_twin_with_the_same_views():
         assert paper.train.head_optimizer == "same" and paper.train.head_lr is None
         assert paper.loss.levels == [] and paper.loss.targets == "mask"
         assert paper.data.train_sweeps == 0 and paper.augment.yaw
+        assert paper.model.neck == "none"  # demo's neck undone too
     assert not load_config("lite", recipe_overrides("head-noyaw")).augment.yaw
+    assert load_config("lite", recipe_overrides("head+neck")).model.neck == "batchnorm"
+    assert contrastive_twin("head+neck+noyaw") == "noyaw"  # a model change, not a view
 
 
 def test_recipes_compose_with_plus_and_named_ones_are_their_changes():

@@ -307,3 +307,35 @@ def test_a_frozen_encoder_input_still_trains_the_pooling_scale() -> None:
     z = torch.randn(6, 5, 4)  # no gradient wanted for z itself
     bn_relu_max(z, bn, bn_sign(bn)).sum().backward()
     assert bn.weight.grad is not None and bn.bias.grad is not None
+
+
+# ---------------------------------------------------------------------------- neck
+def test_the_neck_standardises_each_embedding_channel_and_is_fixed_in_eval() -> None:
+    model = build_model(tiny_cfg(neck="batchnorm", normalize=False, dropout=0.0), 5, seed=0)
+    plain = build_model(tiny_cfg(normalize=False, dropout=0.0), 5, seed=0)
+    pts = scans(b=6)
+    model.train()
+    raw = plain.train().embed(pts)  # the same weights without the neck
+    emb = model.embed(pts)
+    assert torch.allclose(emb.mean(0), torch.zeros(emb.shape[1]), atol=1e-5)
+    assert torch.allclose(emb.var(0, unbiased=False), torch.ones(emb.shape[1]), atol=1e-3)
+    assert torch.allclose((raw - raw.mean(0)) / raw.std(0, unbiased=False), emb, atol=1e-3)
+    neck = model.neck
+    model.eval(), plain.eval()
+    with torch.no_grad():
+        want = (plain.embed(pts) - neck.running_mean) / torch.sqrt(neck.running_var + neck.eps)
+        assert torch.allclose(model.embed(pts), want, atol=1e-5)
+        assert torch.allclose(model.embed(pts[:1]), want[:1], atol=1e-5)  # one scan at a time
+
+
+def test_frozen_batchnorm_leaves_the_neck_tracking_the_batches() -> None:
+    from placecell.training.optim import freeze_batchnorm
+
+    model = build_model(tiny_cfg(neck="batchnorm"), 5, seed=0).train()
+    freeze_batchnorm(model)
+    norms = [m for m in model.encoder.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert norms and not any(m.training for m in norms)
+    assert model.neck.training
+    before = model.neck.running_mean.clone()
+    model(scans(b=4))
+    assert not torch.equal(before, model.neck.running_mean)

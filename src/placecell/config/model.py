@@ -136,6 +136,11 @@ class ModelConfig(BaseModel):
         default=None, ge=1, description="None: the preset's (512 / 256)"
     )
     normalize: bool = Field(default=True, description="L2-normalise the embedding (paper's best)")
+    neck: Literal["none", "batchnorm"] = Field(
+        default="none",
+        description="batchnorm: standardise each embedding channel (BatchNorm without γ, β) "
+        "before the L2 normalisation and the decoder",
+    )
     use_intensity: bool = Field(default=False, description="feed column 3 (intensity) as a feature")
     intensity_scale: float = Field(default=1.0 / 255.0, gt=0, description="intensity multiplier")
     head: Literal["linear", "cosface", "arcface"] = Field(

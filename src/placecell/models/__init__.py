@@ -54,7 +54,10 @@ def build_model(cfg: ModelConfig, num_classes: int | None, seed: int | None = No
         if num_classes is not None:
             head_type = LinearHead if cfg.head == "linear" else NormalizedHead
             head = head_type(encoder.out_dim, num_classes)
-    return PlaceModel(encoder, head, normalize=cfg.normalize, spec=cfg)
+        neck = None
+        if cfg.neck == "batchnorm":
+            neck = torch.nn.BatchNorm1d(encoder.out_dim, affine=False)
+    return PlaceModel(encoder, head, normalize=cfg.normalize, spec=cfg, neck=neck)
 
 
 def build_encoder(cfg: ModelConfig) -> torch.nn.Module:

@@ -13,6 +13,10 @@ model:
   preset: lite
   embedding_dim: 256
   normalize: true
+  # each embedding channel standardised before the L2 normalisation and the decoder: with the
+  # decoders at lr 3, ahead of the preset without both over all validation queries at 9 and 18 m
+  # on 3 of 3 seeds (learning study, "The embedding neck")
+  neck: batchnorm
 augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
@@ -24,9 +28,10 @@ train:
   lr: 0.002
   scheduler: cosine
   # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
-  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study
+  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study; at lr 3
+  # with the neck, ahead of lr 1 with it on 3 of 3 seeds (learning study, "The embedding neck")
   head_optimizer: sgd
-  head_lr: 1.0
+  head_lr: 3.0
   head_weight_decay: 0.0005
   warmup: 20
   workers: 1

@@ -52,13 +52,27 @@ SIDECAR_VERSION = 2
 OPSET = 17
 
 
+class _Standardise(torch.nn.Module):
+    """The embedding neck in eval mode, ``(x − μ) / √(σ² + ε)``, as plain arithmetic: ONNX
+    cannot export a BatchNorm whose channel count the traced graph does not know."""
+
+    def __init__(self, neck: torch.nn.modules.batchnorm._BatchNorm) -> None:
+        super().__init__()
+        self.register_buffer("mean", neck.running_mean.detach().clone())
+        self.register_buffer("scale", torch.rsqrt(neck.running_var.detach() + neck.eps))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) * self.scale
+
+
 class _Embedding(torch.nn.Module):
     """The place model's ``embed`` as ``forward``: the decoder is not part of the graph, and
     PointNet++ takes its FPS indices as inputs."""
 
     def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
-        self.model = PlaceModel(model.encoder, None, bool(model.normalize))
+        neck = None if model.neck is None else _Standardise(model.neck)
+        self.model = PlaceModel(model.encoder, None, bool(model.normalize), neck=neck)
 
     def forward(self, x: torch.Tensor, *centroids: torch.Tensor) -> torch.Tensor:
         return self.model.embed(x, list(centroids))

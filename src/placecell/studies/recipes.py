@@ -11,7 +11,9 @@ A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each u
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
 * ``head`` — the decoders on their own SGD with momentum at lr 1.0 and weight decay 5e-4, as
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
-* ``noyaw`` — no random yaw rotation of the training views (``augment.yaw=false``).
+* ``noyaw`` — no random yaw rotation of the training views (``augment.yaw=false``);
+* ``neck`` — every embedding channel standardised before the L2 normalisation and the decoder
+  (``model.neck=batchnorm``).
 
 Some combinations have names of their own (``NAMED``), which earlier studies' run folders carry:
 ``head-levels`` (the two that need no sweeps, for KITTI, Oxford or a folder of scans), ``best``
@@ -38,6 +40,7 @@ PAPER = [
     "train.head_lr=null",
     "train.head_weight_decay=null",
     "augment.yaw=true",
+    "model.neck=none",
 ]
 CHANGES: dict[str, list[str]] = {
     "sweeps": ["data.train_sweeps=4"],
@@ -45,6 +48,7 @@ CHANGES: dict[str, list[str]] = {
     "soft": ["loss.targets=soft", "loss.sigma=1.0"],
     "head": ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"],
     "noyaw": ["augment.yaw=false"],
+    "neck": ["model.neck=batchnorm"],
 }
 NAMED: dict[str, tuple[str, ...]] = {
     "paper": (),

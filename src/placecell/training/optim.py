@@ -124,9 +124,14 @@ def build_scheduler(
 
 def freeze_batchnorm(model: torch.nn.Module) -> None:
     """Put every BatchNorm of ``model`` in eval mode (call after ``model.train()``): it
-    normalises with its running statistics and stops updating them, while γ and β still train."""
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+    normalises with its running statistics and stops updating them, while γ and β still train.
+    The embedding's neck (``model.neck``) keeps tracking the batches: standardising the
+    embedding is its whole job."""
+    for name, m in model.named_modules():
+        if (
+            isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
+            and name.rsplit(".", 1)[-1] != "neck"
+        ):
             m.eval()
 
 
