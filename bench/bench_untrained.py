@@ -88,12 +88,15 @@ def standardised(ckpt: dict, mu: torch.Tensor, sd: torch.Tensor) -> dict:
 
 def with_statistics(ckpt: dict, donor: dict, group: str) -> dict:
     """``ckpt`` with the BatchNorm running statistics of ``group`` (``L0``, ``L1``, … for the
-    set-abstraction levels, ``fc``, or ``all``) taken from ``donor``."""
+    set-abstraction levels, ``fc``, ``neck``, or ``all``) taken from ``donor``."""
     out, state = dict(ckpt), dict(ckpt["model"])
     for key in state:
         if not key.endswith(("running_mean", "running_var", "num_batches_tracked")):
             continue
-        part = "fc" if ".fc." in key else "L" + key.split(".levels.")[1].split(".")[0]
+        if ".levels." in key:
+            part = "L" + key.split(".levels.")[1].split(".")[0]
+        else:
+            part = "fc" if ".fc." in key else "neck"
         if group in ("all", part):
             state[key] = donor["model"][key]
     out["model"] = state
