@@ -4,7 +4,8 @@
         [--stats OTHER/checkpoints/last.pt] [--out runs/bench-untrained]
 
 ``--checkpoint`` is a model as initialised (``placecell train ... train.max_steps=0``) or any
-trained one. The script reports, over the checkpoint's own training scans (evaluation views):
+trained one, without the embedding neck (``model.neck=none``: the script reads raw
+embeddings). The script reports, over the checkpoint's own training scans (evaluation views):
 
 * the **spread of the raw embeddings**: their mean length, the length of their mean, the mean
   cosine of each to their mean and the range of the per-channel standard deviations. An
@@ -46,6 +47,12 @@ def raw_embeddings(checkpoint: Path) -> torch.Tensor:
     views."""
     trained, dataset, split = load_for_eval(checkpoint)
     model = trained.model
+    if model.neck is not None:
+        raise SystemExit(
+            f"{checkpoint}: this model standardises its embedding (model.neck=batchnorm), so its "
+            "raw embeddings are not what it retrieves with; train the checkpoint to study with "
+            "model.neck=none"
+        )
     model.normalize = False
     emb, _ = embed_records(
         model,
@@ -88,15 +95,17 @@ def standardised(ckpt: dict, mu: torch.Tensor, sd: torch.Tensor) -> dict:
 
 def with_statistics(ckpt: dict, donor: dict, group: str) -> dict:
     """``ckpt`` with the BatchNorm running statistics of ``group`` (``L0``, ``L1``, … for the
-    set-abstraction levels, ``fc``, ``neck``, or ``all``) taken from ``donor``."""
+    set-abstraction levels, ``fc``, or ``all`` of them) taken from ``donor``."""
     out, state = dict(ckpt), dict(ckpt["model"])
     for key in state:
         if not key.endswith(("running_mean", "running_var", "num_batches_tracked")):
             continue
         if ".levels." in key:
             part = "L" + key.split(".levels.")[1].split(".")[0]
+        elif ".fc." in key:
+            part = "fc"
         else:
-            part = "fc" if ".fc." in key else "neck"
+            continue  # not a PointNet++ level or FC layer
         if group in ("all", part):
             state[key] = donor["model"][key]
     out["model"] = state

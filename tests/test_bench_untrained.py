@@ -7,6 +7,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from helpers import make_loop_world, tiny_config
@@ -47,3 +48,10 @@ def test_standardised_embeddings_have_zero_mean_unit_std_and_statistics_are_lent
     assert any(
         not torch.equal(ckpt["model"][k], donor["model"][k]) for k in lent if ".levels.0." in k
     )
+
+
+def test_a_model_with_the_embedding_neck_is_refused(tmp_path: Path) -> None:
+    world = make_loop_world(tmp_path / "world")
+    run = train(tiny_config(world, tmp_path / "runs", "train.max_steps=0", "model.neck=batchnorm"))
+    with pytest.raises(SystemExit, match="model.neck=none"):
+        bench.raw_embeddings(run / "checkpoints" / "last.pt")

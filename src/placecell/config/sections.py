@@ -166,14 +166,14 @@ class TrainConfig(_Section):
     batchnorm: Literal["batch", "frozen"] = Field(
         "batch",
         description="batch: BatchNorm normalises with batch statistics and tracks running ones "
-        "(the paper); frozen: every BatchNorm keeps its initial statistics (mean 0, var 1) and "
-        "only its affine γ, β train",
+        "(the paper); frozen: every BatchNorm of the encoder keeps its initial statistics (mean 0, "
+        "var 1) and only its affine γ, β train; the embedding neck (model.neck) keeps tracking",
     )
     trainable: Literal["all", "embedding"] = Field(
         "all",
         description="all: every weight trains (the paper); embedding: only the encoder's last "
         "linear layer and the decoders train, on the encoder's initial (random) features with "
-        "its BatchNorms at their initial statistics",
+        "its BatchNorms at their initial statistics (the embedding neck keeps tracking)",
     )
     objective: Literal["classification", "contrastive"] = Field(
         "classification",
