@@ -93,6 +93,14 @@ def standardised(ckpt: dict, mu: torch.Tensor, sd: torch.Tensor) -> dict:
     return out
 
 
+def group_of(key: str) -> str | None:
+    """``L0``, ``L1``, … for a set-abstraction level's BatchNorm buffer, ``fc`` for the FC
+    layers', None for anything else."""
+    if ".levels." in key:
+        return "L" + key.split(".levels.")[1].split(".")[0]
+    return "fc" if ".fc." in key else None
+
+
 def with_statistics(ckpt: dict, donor: dict, group: str) -> dict:
     """``ckpt`` with the BatchNorm running statistics of ``group`` (``L0``, ``L1``, … for the
     set-abstraction levels, ``fc``, or ``all`` of them) taken from ``donor``."""
@@ -100,13 +108,8 @@ def with_statistics(ckpt: dict, donor: dict, group: str) -> dict:
     for key in state:
         if not key.endswith(("running_mean", "running_var", "num_batches_tracked")):
             continue
-        if ".levels." in key:
-            part = "L" + key.split(".levels.")[1].split(".")[0]
-        elif ".fc." in key:
-            part = "fc"
-        else:
-            continue  # not a PointNet++ level or FC layer
-        if group in ("all", part):
+        part = group_of(key)
+        if part is not None and group in ("all", part):
             state[key] = donor["model"][key]
     out["model"] = state
     return out
@@ -136,9 +139,9 @@ def main() -> None:
     variants = {"as it is": ckpt, "standardised": standardised(ckpt, mu, sd)}
     if args.stats is not None:
         donor = torch.load(args.stats, map_location="cpu", weights_only=False)
-        keys = [k for k in donor["model"] if ".levels." in k]
-        levels = sorted({k.split(".levels.")[1].split(".")[0] for k in keys}, key=int)
-        for group in [f"L{i}" for i in levels] + ["fc", "all"]:
+        parts = {group_of(k) for k in donor["model"]} - {None, "fc"}
+        levels = sorted(parts, key=lambda p: int(p[1:]))
+        for group in [*levels, "fc", "all"]:
             variants[f"statistics of {group}"] = with_statistics(ckpt, donor, group)
     recall = {name: score(c, name.replace(" ", "-"), args.out) for name, c in variants.items()}
     report = {
