@@ -1,9 +1,9 @@
 # The demo (`placecell demo`): the simulator's `small` world, the lite model, ten epochs.
 # Sizing: the small world has about 1,980 training scans, so 10 epochs are ~19,500 samples. The lite
-# model trains at about 90 samples/s on 2 quiet cores (bench/bench_train.py), so training takes
-# under 4 minutes there. Validation (embedding every database scan) runs once, at the end. Three
-# epochs, the demo before, reached 0.430 at 18 m against 0.640 for ten (learning study, "The demo
-# preset at ten times its budget").
+# model trains at about 90-110 samples/s on 2 quiet cores (bench/bench_train.py), so training takes
+# 3-4 minutes there. Validation (embedding every database scan) runs once, at the end. Ten epochs
+# reach 94 % (mean over maps) and 92 % (all queries) of the Recall@1 at 18 m that this preset
+# reaches at 100 epochs, its plateau (learning study, "Coarse cells with the neck").
 data:
   dataroot: worlds/small
   protocol: paper
@@ -20,8 +20,13 @@ model:
 augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
-# No 4 m and 16 m levels, unlike lite.yaml: at this budget they do not help (learning study, "At
-# the demo's budget": 0.532 / 0.585 against 0.540 / 0.585 at 9 / 18 m after 8 k samples, 3 seeds).
+loss:
+  # 4 m and 16 m cells beside the 1 m ones, as lite.yaml: without the neck they did not help at
+  # this budget; with it they are ahead on every one of 3 seeds at 9 and 18 m over all validation
+  # queries (learning study, "Coarse cells with the neck")
+  levels:
+    - {cell_size: 4, weight: 0.5}
+    - {cell_size: 16, weight: 0.25}
 train:
   epochs: 10
   batch_size: 32
