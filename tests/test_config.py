@@ -105,12 +105,13 @@ def test_shipped_presets_load(name: str) -> None:
 
 def test_paper_exact_is_the_paper_preset_without_the_learning_changes() -> None:
     """``paper-exact`` keeps the paper's recipe; ``paper`` differs from it only by the changes
-    of the learning study (the decoders' own SGD, coarse levels, no yaw rotation), never in
-    data or model."""
+    of the learning study (the decoders' own SGD, coarse levels, no yaw rotation, the embedding
+    neck), never in data or in the model's encoder."""
     exact, paper = load_config("paper-exact"), load_config("paper")
     assert exact.train.head_optimizer == "same" and exact.train.head_lr is None
     assert exact.loss.levels == [] and exact.loss.targets == "mask"
-    assert exact.data == paper.data and exact.model == paper.model
+    assert exact.data == paper.data and exact.model.neck == "none"
+    assert exact.model.model_copy(update={"neck": paper.model.neck}) == paper.model
     assert exact.augment.yaw and not paper.augment.yaw and exact.eval == paper.eval
     assert exact.augment.model_copy(update={"yaw": False}) == paper.augment
     learning = {"head_optimizer", "head_lr", "head_weight_decay"}

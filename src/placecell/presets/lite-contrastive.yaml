@@ -1,6 +1,7 @@
 # The lite CPU preset trained with a triplet loss instead of the paper's masked cross-entropy:
 # positives within 10 m on the same map, negatives beyond 25 m or on another map (MinkLoc3D's
-# margin 0.2); a batch of 32 is 16 places × 2 scans. Everything else as the lite preset.
+# margin 0.2); a batch of 32 is 16 places × 2 scans. Everything else as the lite preset but the
+# embedding neck, which was measured with the classification objective only.
 # Run:  placecell train --config lite-contrastive data.dataroot=worlds/small
 data:
   dataroot: worlds/small

@@ -1,6 +1,6 @@
 # A CPU preset: the lite PointNet++ (half widths, 256-d embedding, L2 on), decimation 20, batch 32,
-# two torch threads and one loader worker, the decoders on their own SGD, 4 m and 16 m cells beside
-# the 1 m ones, no yaw rotation. Otherwise as the paper.
+# two torch threads and one loader worker, the embedding standardised (neck), the decoders on their
+# own SGD at lr 3, 4 m and 16 m cells beside the 1 m ones, no yaw rotation. Otherwise as the paper.
 # Run:  placecell train --config lite data.dataroot=worlds/small
 data:
   dataroot: worlds/small
@@ -11,6 +11,10 @@ model:
   preset: lite
   embedding_dim: 256
   normalize: true
+  # each embedding channel standardised before the L2 normalisation and the decoder; with the
+  # decoders at lr 3, ahead of the preset without both at 9 and 18 m over all validation queries
+  # on 3 of 3 seeds after 20 k samples (learning study, "The embedding neck")
+  neck: batchnorm
 augment:
   decimation: 20
   # no random yaw rotation of the training views: without it the lite model found 0.18 / 0.13
@@ -30,9 +34,10 @@ train:
   lr: 0.001
   scheduler: cosine
   # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
-  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study
+  # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study; lr 3
+  # with the neck (above)
   head_optimizer: sgd
-  head_lr: 1.0
+  head_lr: 3.0
   head_weight_decay: 0.0005
   warmup: 100
   workers: 1

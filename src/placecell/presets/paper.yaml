@@ -16,6 +16,7 @@ model:
   embedding_dim: 512
   normalize: true
   head: linear
+  neck: batchnorm  # the embedding standardised, as lite.yaml (learning study, "The embedding neck")
 augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
@@ -32,9 +33,9 @@ train:
   scheduler: cosine
   # the class decoders on their own SGD (momentum 0.9), as face recognition trains its
   # classifier: ahead of the paper's single Adam on 3 of 3 seeds in the learning study (measured
-  # with the lite model on CPU)
+  # with the lite model on CPU); lr 3 with the neck, as lite.yaml
   head_optimizer: sgd
-  head_lr: 1.0
+  head_lr: 3.0
   head_weight_decay: 0.0005
   warmup: 500
   workers: 4
