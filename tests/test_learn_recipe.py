@@ -125,7 +125,7 @@ def test_head_optimiser_groups():
     cfg = load_config("lite")  # the default since the learning study: the decoders on SGD
     opt, head_opt = build_optimizers(model, None, cfg.train)
     assert isinstance(head_opt, torch.optim.SGD) and head_opt.defaults["momentum"] == 0.9
-    assert head_opt.defaults["lr"] == 1.0 and head_opt.defaults["weight_decay"] == 0.0005
+    assert head_opt.defaults["lr"] == 3.0 and head_opt.defaults["weight_decay"] == 0.0005
     assert not {id(p) for p in model.head.parameters()} & {
         id(p) for g in opt.param_groups for p in g["params"]
     }
@@ -138,9 +138,9 @@ def test_the_sampled_heads_rows_follow_the_head_settings():
     def head() -> PartialFCHead:  # one row optimiser per head
         return PartialFCHead(8, 20, neighbours=torch.full((20, 0), -1), sample_rate=0.5, seed=0)
 
-    row = build_row_optimizer(head(), load_config("lite").train)  # decoders on SGD at lr 1.0
+    row = build_row_optimizer(head(), load_config("lite").train)  # decoders on SGD at lr 3.0
     assert isinstance(row, RowSGD)
-    assert row.defaults["lr"] == 1.0 and row.defaults["momentum"] == 0.9
+    assert row.defaults["lr"] == 3.0 and row.defaults["momentum"] == 0.9
     assert row.defaults["weight_decay"] == 0.0005
     row = build_row_optimizer(head(), load_config("lite", PAPER).train)  # one Adam at train.lr
     assert isinstance(row, RowAdam) and row.defaults["lr"] == 0.001
