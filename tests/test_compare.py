@@ -350,6 +350,8 @@ def test_only_the_objective_differs_and_range_images_take_whole_sweeps(tiny_worl
     assert config_differences(cfgs[0], cfgs[4]) == ["train.seed: 0 in the run, 1 now"]
     ri, ref = cfgs[2], load_config("lite-range-image")
     assert ri.model == ref.model and ri.augment == ref.augment and ri.train.max_minutes == 2.5
+    # the neck and the decoders at lr 3 are PointNet++'s: the range image keeps lr 1, no neck
+    assert ri.train.head_lr == 1.0 and cfgs[0].train.head_lr == load_config(LITE).train.head_lr
     assert cfgs[0].contrastive == load_config(CONTRASTIVE).contrastive
     with pytest.raises(ConfigError, match="bench compare sets this key itself"):
         point_configs(LITE, None, tiny_world, points, ["train.objective=contrastive"])

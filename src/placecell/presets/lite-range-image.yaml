@@ -1,7 +1,8 @@
 # The lite CPU preset with the OverlapTransformer-style range-image encoder instead of PointNet++
 # (256-d embedding, L2 on, the paper's masked cross-entropy). The range image is a projection of
 # the whole sweep, so no decimation. Everything else as the lite preset, but the class decoders stay
-# in the model's Adam: their own SGD was measured on PointNet++ only.
+# in the model's Adam and the embedding is not standardised: their own SGD and the neck were
+# measured on PointNet++ only.
 # Run:  placecell train --config lite-range-image data.dataroot=worlds/small
 data:
   dataroot: worlds/small

@@ -1,8 +1,9 @@
 # The paper's setting (its best row: embedding 512, decimation 20, L2 normalisation on, batch 64),
 # PointNet++ SSG backbone in metres, masked cross-entropy over 1 m cells with the 8 neighbours masked.
-# Three changes from the learning study: the class decoders train on their own SGD, 4 m and 16 m
-# cells train beside the 1 m ones, and the training views are not rotated (`paper-exact` keeps
-# the single optimiser, the 1 m cells alone and the yaw rotation).
+# Four changes from the learning study: the class decoders train on their own SGD at lr 3, the
+# embedding is standardised (neck), 4 m and 16 m cells train beside the 1 m ones, and the training
+# views are not rotated (`paper-exact` keeps the single optimiser, the raw embedding, the 1 m
+# cells alone and the yaw rotation).
 # The paper reports ~40 s per epoch and ~6 h of training on nuScenes (about 540 epochs) on a GPU;
 # it does not state the optimiser, so Adam at 1e-3 with a cosine schedule is our choice.
 # Run:  placecell train --config paper data.dataroot=/path/to/nuscenes
