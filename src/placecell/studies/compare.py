@@ -61,8 +61,10 @@ ENCODERS = tuple(get_args(ModelConfig.model_fields["encoder"].annotation))
 OBJECTIVES = tuple(get_args(TrainConfig.model_fields["objective"].annotation))
 # what an encoder needs besides its name: a range image projects the whole sweep, and keeps the
 # raw embedding and the decoders at lr 1 (the neck and lr 3 were measured on PointNet++ only)
-RANGE_IMAGE = ["augment.decimation=1", "model.neck=none", "train.head_lr=1.0"]
-ENCODER_OVERRIDES = {"pointnet2": [], "range_image": RANGE_IMAGE}
+ENCODER_OVERRIDES = {
+    "pointnet2": [],
+    "range_image": ["augment.decimation=1", "model.neck=none", "train.head_lr=1.0"],
+}
 PLAN_FILE = "compare-plan.json"
 PILOT_STEPS = 20
 CURVE_RADII = (2.0, 9.0, 18.0)
