@@ -11,13 +11,15 @@ A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each u
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
 * ``head`` — the decoders on their own SGD with momentum at lr 1.0 and weight decay 5e-4, as
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
+* ``head3`` — ``head`` at lr 3, the rate the presets give the decoders with the neck;
 * ``noyaw`` — no random yaw rotation of the training views (``augment.yaw=false``);
 * ``neck`` — every embedding channel standardised before the L2 normalisation and the decoder
   (``model.neck=batchnorm``).
 
 Some combinations have names of their own (``NAMED``), which earlier studies' run folders carry:
 ``head-levels`` (the two that need no sweeps, for KITTI, Oxford or a folder of scans), ``best``
-(sweeps, levels, soft and head) and ``head-noyaw``.
+(sweeps, levels, soft and head), ``head-noyaw``, and ``defaults`` (``head3``, ``levels``,
+``noyaw`` and ``neck``: what the ``lite``, ``paper`` and ``demo`` presets train with, a test checks).
 
 Contrastive training has no class head, so the head changes mean nothing to it: each recipe's
 contrastive twin (:func:`contrastive_twin`) keeps only the changes to the data and augmentation
@@ -47,6 +49,7 @@ CHANGES: dict[str, list[str]] = {
     "levels": ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"],
     "soft": ["loss.targets=soft", "loss.sigma=1.0"],
     "head": ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"],
+    "head3": ["train.head_optimizer=sgd", "train.head_lr=3.0", "train.head_weight_decay=0.0005"],
     "noyaw": ["augment.yaw=false"],
     "neck": ["model.neck=batchnorm"],
 }
@@ -55,6 +58,7 @@ NAMED: dict[str, tuple[str, ...]] = {
     "head-levels": ("head", "levels"),
     "best": ("sweeps", "levels", "soft", "head"),
     "head-noyaw": ("head", "noyaw"),
+    "defaults": ("head3", "levels", "noyaw", "neck"),
 }
 RECIPES = ["paper", *CHANGES, *[n for n in NAMED if n != "paper"]]  # the names --recipes lists
 VIEW_KEYS = ("data.", "augment.")  # what contrastive training sees changes with these keys
