@@ -19,7 +19,8 @@ A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each u
 Some combinations have names of their own (``NAMED``), which earlier studies' run folders carry:
 ``head-levels`` (the two that need no sweeps, for KITTI, Oxford or a folder of scans), ``best``
 (sweeps, levels, soft and head), ``head-noyaw``, and ``defaults`` (``head3``, ``levels``,
-``noyaw`` and ``neck``: what the ``lite``, ``paper`` and ``demo`` presets train with, a test checks).
+``noyaw`` and ``neck``: what the ``lite``, ``paper`` and ``demo`` presets train with;
+a test checks it).
 
 Contrastive training has no class head, so the head changes mean nothing to it: each recipe's
 contrastive twin (:func:`contrastive_twin`) keeps only the changes to the data and augmentation
