@@ -45,12 +45,19 @@ PAPER = [
     "augment.yaw=true",
     "model.neck=none",
 ]
+
+
+def _head_sgd(lr: float) -> list[str]:
+    """The decoders on their own SGD at ``lr``, weight decay 5e-4 (``head``, ``head3``)."""
+    return ["train.head_optimizer=sgd", f"train.head_lr={lr}", "train.head_weight_decay=0.0005"]
+
+
 CHANGES: dict[str, list[str]] = {
     "sweeps": ["data.train_sweeps=4"],
     "levels": ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"],
     "soft": ["loss.targets=soft", "loss.sigma=1.0"],
-    "head": ["train.head_optimizer=sgd", "train.head_lr=1.0", "train.head_weight_decay=0.0005"],
-    "head3": ["train.head_optimizer=sgd", "train.head_lr=3.0", "train.head_weight_decay=0.0005"],
+    "head": _head_sgd(1.0),
+    "head3": _head_sgd(3.0),
     "noyaw": ["augment.yaw=false"],
     "neck": ["model.neck=batchnorm"],
 }
