@@ -62,15 +62,6 @@ def restore_rng(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def scheduler_state(scheduler: torch.optim.lr_scheduler.LRScheduler) -> dict[str, Any]:
-    """The scheduler's position; its schedule function is rebuilt from the
-    (possibly extended) config."""
-    state = scheduler.state_dict()
-    if "lr_lambdas" in state:
-        state["lr_lambdas"] = [None] * len(state["lr_lambdas"])
-    return state
-
-
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """Write ``state`` (see the module docstring) atomically with the format tag."""
     atomic_torch_save({"format": FORMAT, **state}, path)

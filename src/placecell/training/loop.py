@@ -41,12 +41,7 @@ from placecell.training import checkpoint as ck
 from placecell.training import distributed
 from placecell.training.data import TrainScans, make_loader, start_epoch
 from placecell.training.logbook import Logbook, epoch_line
-from placecell.training.optim import (
-    build_optimizers,
-    build_scheduler,
-    freeze_batchnorm,
-    freeze_encoder,
-)
+from placecell.training.optim import Optimisers, freeze_batchnorm, freeze_encoder
 from placecell.training.progress import (
     RUNNING_ZERO,
     VAL_METRIC,
@@ -96,9 +91,8 @@ class Trainer:
         self.cfg, self.dist, self.device = cfg, dist, device
         seed_everything(cfg.train)
         self.dataset, self.split, records, labels, listing = prepare_data(cfg)
-        classes = self.classes = (
-            self.split.classes
-        )  # the real classes: what checkpoints store, evaluation checks
+        # the real classes: what checkpoints store, evaluation checks
+        classes = self.classes = self.split.classes
         ckpt_path, ckpt = load_checkpoint(resume) if resume is not None else (None, None)
         if ckpt is not None:
             ck.check_compatible(ckpt_path, ckpt, cfg, classes)
@@ -119,11 +113,7 @@ class Trainer:
         self.steps = batches.steps
         self.loader = make_loader(scans, batches, cfg.train.workers, device.type == "cuda")
         self.levels = getattr(self.objective, "levels", None)
-        self.optimizer, self.head_opt = build_optimizers(self.model, self.levels, cfg.train)
-        self.scheduler = build_scheduler(self.optimizer, cfg.train, self.steps)
-        self.head_sched = (
-            build_scheduler(self.head_opt, cfg.train, self.steps) if self.head_opt else None
-        )
+        self.opt = Optimisers(self.model, self.levels, cfg.train, self.steps)
         sampled = cfg.train.head == "sampled"
         self.rows = RowTraining(self.objective.head, cfg.train, self.steps) if sampled else None
         self.prog = Progress()
@@ -157,9 +147,7 @@ class Trainer:
             t0 = time.perf_counter()
             seen, stopped = self._epoch(epoch)
             status = stopped or status
-            if (
-                self.prog.epoch_step < self.steps
-            ):  # stopped inside the epoch: keep its position for a resume
+            if self.prog.epoch_step < self.steps:  # stopped inside: keep the place for a resume
                 self._save(self.run_dir.last)
                 self._write(
                     f"{status} (epoch {epoch + 1}, step {self.prog.epoch_step}/{self.steps}); "
@@ -184,15 +172,11 @@ class Trainer:
         seen, others = 0, []
         self.clock.resume()  # from here: steps and data loading count, checkpoint writes do not
         with progress_bar(self.dist.is_main) as bar:
-            task = (
-                bar.add_task(
-                    f"epoch {epoch + 1}/{cfg.epochs}",
-                    total=self.steps * per_step,
-                    completed=prog.epoch_step * per_step,
-                    postfix="",
-                )
-                if bar
-                else None
+            task = bar and bar.add_task(
+                f"epoch {epoch + 1}/{cfg.epochs}",
+                total=self.steps * per_step,
+                completed=prog.epoch_step * per_step,
+                postfix="",
             )
             for batch in self.loader:
                 if book is not None:
@@ -227,15 +211,9 @@ class Trainer:
         bf16 = self.cfg.train.precision == "bf16"
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
             out = self.objective.loss(self.net, batch.to(self.device))
-        self.optimizer.zero_grad(set_to_none=True)
-        if self.head_opt is not None:
-            self.head_opt.zero_grad(set_to_none=True)
+        self.opt.zero_grad()
         out.loss.backward()
-        self.optimizer.step()
-        self.scheduler.step()
-        if self.head_opt is not None:
-            self.head_opt.step()
-            self.head_sched.step()
+        self.opt.step()
         if self.rows is not None:
             self.rows.step()
         return float(out.loss.item()), out.correct, out.count, out.fine
@@ -261,7 +239,7 @@ class Trainer:
             "step": prog.step,
             "loss": loss_sum / max(count, 1),
             "accuracy": correct / max(count, 1),
-            "lr": self.optimizer.param_groups[0]["lr"],
+            "lr": self.opt.lr,
             "seconds": seconds,
             "samples_per_s": seen / max(seconds, 1e-9),
         }
@@ -301,18 +279,14 @@ class Trainer:
         """Checkpoint to ``paths`` (rank 0 writes; every rank hands in its RNG state). Beside
         ``last.pt`` every rank writes its shard of a sampled head first."""
         p, last = self.prog, self.run_dir.last
-        head = (
-            self.rows.save_shard(last.parent, p.step)
-            if self.rows is not None and last in paths
-            else None
-        )
+        shard = self.rows is not None and last in paths
+        head = self.rows.save_shard(last.parent, p.step) if shard else None
         rngs = self.dist.gather(ck.capture_rng())  # also: every rank's shard is on disk
         if self.book is None:
             return
         state = {
             "model": self.model.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": ck.scheduler_state(self.scheduler),
+            **self.opt.state_dict(),
             "epoch": p.epoch,
             "epoch_step": p.epoch_step,
             "step": p.step,
@@ -327,14 +301,6 @@ class Trainer:
             "train_seconds": p.train_seconds,
             **({"head": head} if head else {}),
             **({"levels": self.levels.state_dict()} if self.levels is not None else {}),
-            **(
-                {
-                    "head_optimizer": self.head_opt.state_dict(),
-                    "head_scheduler": ck.scheduler_state(self.head_sched),
-                }
-                if self.head_opt is not None
-                else {}
-            ),
         }
         for path in paths:
             ck.save_checkpoint(path, state)
@@ -361,13 +327,9 @@ class Trainer:
 
     def _restore(self, path: Path, ckpt: dict[str, Any]) -> None:
         load_state(self.model, ckpt["model"], path)
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        self.scheduler.load_state_dict(ckpt["scheduler"])
+        self.opt.load_state_dict(ckpt)
         if self.levels is not None:
             self.levels.load_state_dict(ckpt["levels"])
-        if self.head_opt is not None:
-            self.head_opt.load_state_dict(ckpt["head_optimizer"])
-            self.head_sched.load_state_dict(ckpt["head_scheduler"])
         self.prog = Progress(
             ckpt["epoch"],
             ckpt["epoch_step"],
@@ -387,12 +349,9 @@ class Trainer:
 
     def _write_metrics(self, status: str) -> None:
         if self.book is not None:
+            p = self.prog
             self.book.summary.update(
-                {
-                    "epochs_done": self.prog.epoch,
-                    "steps": self.prog.step,
-                    "train_seconds": self.prog.train_seconds,
-                }
+                {"epochs_done": p.epoch, "steps": p.step, "train_seconds": p.train_seconds}
             )
             self.book.write_metrics(status, self.prog.best)
 
@@ -401,7 +360,7 @@ class Trainer:
             v / self.dist.world_size for v in self.dist.all_sum([loss, accuracy], self.device)
         )
         if self.book is not None:
-            lr = self.optimizer.param_groups[0]["lr"]
+            lr = self.opt.lr
             self.book.scalars(
                 self.prog.step, {"train/loss": loss, "train/accuracy": accuracy, "train/lr": lr}
             )

@@ -3,11 +3,14 @@
 The schedule is a pure function of the global step (linear warm-up, then cosine / step / constant),
 stepped once per optimiser step. It therefore resumes exactly from ``scheduler.state_dict()``,
 and its horizon (``epochs × steps_per_epoch``) does not depend on ``max_steps``.
+:class:`Optimisers` holds the run's optimisers and their schedules, stepped, saved and restored
+as one.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 
@@ -67,6 +70,58 @@ def build_optimizers(
     return build_optimizer(groups, cfg), None
 
 
+class Optimisers:
+    """The run's optimiser and, when the decoders train apart, theirs, each on its own schedule.
+
+    The loop steps, saves and restores them together; the checkpoint keys (``optimizer``,
+    ``scheduler``, ``head_optimizer``, ``head_scheduler``) are the ones :mod:`checkpoint`
+    documents.
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        extra: torch.nn.Module | None,
+        cfg: TrainConfig,
+        steps_per_epoch: int,
+    ) -> None:
+        self.main, self.head = build_optimizers(model, extra, cfg)
+        self.main_sched = build_scheduler(self.main, cfg, steps_per_epoch)
+        self.head_sched = build_scheduler(self.head, cfg, steps_per_epoch) if self.head else None
+
+    @property
+    def lr(self) -> float:
+        """The learning rate of the run's first parameter group (the encoder's), as logged."""
+        return self.main.param_groups[0]["lr"]
+
+    def zero_grad(self) -> None:
+        for opt in (self.main, self.head):
+            if opt is not None:
+                opt.zero_grad(set_to_none=True)
+
+    def step(self) -> None:
+        """One optimiser step, then one schedule step, for each."""
+        for opt, sched in ((self.main, self.main_sched), (self.head, self.head_sched)):
+            if opt is not None:
+                opt.step()
+                sched.step()
+
+    def state_dict(self) -> dict[str, Any]:
+        state = {"optimizer": self.main.state_dict(), "scheduler": scheduler_state(self.main_sched)}
+        if self.head is not None:
+            state["head_optimizer"] = self.head.state_dict()
+            state["head_scheduler"] = scheduler_state(self.head_sched)
+        return state
+
+    def load_state_dict(self, ckpt: dict[str, Any]) -> None:
+        """Restore from a checkpoint dict (the keys of :meth:`state_dict`)."""
+        self.main.load_state_dict(ckpt["optimizer"])
+        self.main_sched.load_state_dict(ckpt["scheduler"])
+        if self.head is not None:
+            self.head.load_state_dict(ckpt["head_optimizer"])
+            self.head_sched.load_state_dict(ckpt["head_scheduler"])
+
+
 def build_row_optimizer(head: RowStore, cfg: TrainConfig) -> torch.optim.Optimizer:
     """The lazy twin of :func:`build_optimizers`' decoder optimiser for a sampled head's rows
     (``train.head=sampled``), so that both heads train their classes alike.
@@ -120,6 +175,15 @@ def build_scheduler(
 ) -> torch.optim.lr_scheduler.LambdaLR:
     """A per-step :class:`~torch.optim.lr_scheduler.LambdaLR` over :class:`LRFactor`."""
     return torch.optim.lr_scheduler.LambdaLR(optimizer, LRFactor(cfg, steps_per_epoch))
+
+
+def scheduler_state(scheduler: torch.optim.lr_scheduler.LRScheduler) -> dict[str, Any]:
+    """The scheduler's position; its schedule function is rebuilt from the
+    (possibly extended) config."""
+    state = scheduler.state_dict()
+    if "lr_lambdas" in state:
+        state["lr_lambdas"] = [None] * len(state["lr_lambdas"])
+    return state
 
 
 def freeze_batchnorm(model: torch.nn.Module) -> None:

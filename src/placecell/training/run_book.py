@@ -47,7 +47,7 @@ def open_book(
         "precision": cfg.train.precision,
         "optimizer": {
             "kind": cfg.train.optimizer,
-            "fused": bool(trainer.optimizer.defaults.get("fused")),
+            "fused": bool(trainer.opt.main.defaults.get("fused")),
         },
         "head": trainer.rows.summary() if trainer.rows is not None else {"kind": "full"},
     }

@@ -47,9 +47,8 @@ from placecell.errors import CheckpointError
 from placecell.models.partial_fc import PartialFCHead, reshard
 from placecell.models.partial_fc.scale_layouts import grid_layout
 from placecell.models.partial_fc.shards import FORMAT
-from placecell.training.checkpoint import scheduler_state
 from placecell.training.objectives import Objective, StepResult
-from placecell.training.optim import build_row_optimizer, build_scheduler
+from placecell.training.optim import build_row_optimizer, build_scheduler, scheduler_state
 
 if TYPE_CHECKING:
     from placecell.config import Config, TrainConfig
