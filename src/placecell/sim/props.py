@@ -21,6 +21,7 @@ from placecell.sim.meshes import (
     BARK,
     CAR_PAINT,
     CONCRETE,
+    FENCE,
     FOLIAGE,
     GLASS,
     METAL,
@@ -51,6 +52,11 @@ __all__ = [
     "BARRIER",
     "BIN",
     "BOARD",
+    "STREET_LIGHT",
+    "SIGNAL",
+    "SIGN_POST",
+    "FENCE_PANEL",
+    "HEDGE",
 ]
 
 
@@ -211,3 +217,38 @@ BARRIER_SIZE = (0.5, 2.0, 0.8)
 BIN = box((0.0, 0.0), 0.0, (0.7, 0.6, 1.1), 0.0, PLASTIC)
 BIN_SIZE = (0.6, 0.7, 1.1)
 BOARD = box((0.0, 0.0), 0.0, (0.6, 0.45, 0.9), 0.0, WOOD)  # a sandwich board
+
+
+# street furniture: the pole at the origin, arms and heads along +x
+def _template(parts: list[tuple]) -> Mesh:
+    """Boxes given as (centre xy, base z, size, material), merged into one template."""
+    return Mesh.merge([box(c, z0, size, 0.0, m) for c, z0, size, m in parts])
+
+
+STREET_LIGHT = Mesh.merge(
+    [
+        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.11, 0.11, 8.0]])),
+        _template(
+            [((1.0, 0.0), 7.8, (2.0, 0.12, 0.12), METAL), ((1.9, 0.0), 7.6, (0.6, 0.3, 0.2), METAL)]
+        ),
+    ]
+)
+SIGNAL = Mesh.merge(
+    [
+        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.13, 0.13, 5.0]])),
+        _template(
+            [
+                ((2.0, 0.0), 4.8, (4.0, 0.15, 0.15), METAL),
+                ((3.6, 0.0), 3.9, (0.35, 0.35, 0.95), METAL),
+            ]
+        ),
+    ]
+)
+SIGN_POST = Mesh.merge(
+    [
+        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.04, 0.04, 2.6]])),
+        _template([((0.0, 0.0), 1.9, (0.05, 0.75, 0.75), SIGN)]),
+    ]
+)
+FENCE_PANEL = _template([((0.0, 0.0), 0.0, (2.5, 0.05, 1.6), FENCE)])
+HEDGE = _template([((0.0, 0.0), 0.0, (2.5, 0.8, 1.0), FOLIAGE)])

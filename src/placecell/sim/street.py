@@ -19,21 +19,20 @@ import numpy as np
 from placecell.sim.meshes import (
     ASPHALT,
     CURB,
-    FENCE,
-    FOLIAGE,
     LEAVES,
-    METAL,
     ROAD_MARKING,
     SIDEWALK,
-    SIGN,
     Mesh,
-    box,
 )
 from placecell.sim.props import (
     CARS,
     CROWN,
+    FENCE_PANEL,
+    HEDGE,
     PARKED_CARS,
-    POLE,
+    SIGN_POST,
+    SIGNAL,
+    STREET_LIGHT,
     STREET_PARKED,
     TRUNK,
     AgentBox,
@@ -71,37 +70,6 @@ def _quads(corners: list[np.ndarray], z: list[np.ndarray], mat: int) -> Mesh:
     return Mesh(v, f, np.full(len(f), mat, np.uint8))
 
 
-def _template(parts: list[tuple]) -> Mesh:
-    return Mesh.merge([box(c, z0, size, 0.0, m) for c, z0, size, m in parts])
-
-
-STREET_LIGHT = Mesh.merge(
-    [
-        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.11, 0.11, 8.0]])),
-        _template(
-            [((1.0, 0.0), 7.8, (2.0, 0.12, 0.12), METAL), ((1.9, 0.0), 7.6, (0.6, 0.3, 0.2), METAL)]
-        ),
-    ]
-)
-SIGNAL = Mesh.merge(
-    [
-        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.13, 0.13, 5.0]])),
-        _template(
-            [
-                ((2.0, 0.0), 4.8, (4.0, 0.15, 0.15), METAL),
-                ((3.6, 0.0), 3.9, (0.35, 0.35, 0.95), METAL),
-            ]
-        ),
-    ]
-)
-SIGN_POST = Mesh.merge(
-    [
-        instances(POLE, np.zeros((1, 3)), np.zeros(1), np.array([[0.04, 0.04, 2.6]])),
-        _template([((0.0, 0.0), 1.9, (0.05, 0.75, 0.75), SIGN)]),
-    ]
-)
-FENCE_PANEL = _template([((0.0, 0.0), 0.0, (2.5, 0.05, 1.6), FENCE)])
-HEDGE = _template([((0.0, 0.0), 0.0, (2.5, 0.8, 1.0), FOLIAGE)])
 HEDGE_LEAF_ON = 0.15  # an evergreen hedge passes as much light as a dense crown in leaf
 PARKED_AGENT = 1_000_000  # annotation ids of parked cars: this plus the parking slot
 OCCUPANCY = (0.6, 0.9)  # kerb occupancy on a date with the parked-cars effect
