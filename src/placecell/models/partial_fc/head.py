@@ -58,7 +58,7 @@ from torch import Tensor, nn
 
 from placecell.losses import DEFAULT_MARGIN, Margin, apply_margin
 from placecell.models.partial_fc.dist import Comm, DistSoftmaxCE, GatherRows
-from placecell.models.partial_fc.shards import FORMAT, shard_range
+from placecell.models.partial_fc.shards import FORMAT, check_shard, shard_range
 from placecell.models.partial_fc.sparse_optim import RowBatch
 from placecell.places.labels import ClassSpace
 
@@ -381,39 +381,15 @@ class PartialFCHead(nn.Module):
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:  # type: ignore[override]
         """Load this rank's shard (build the row optimiser first, so its state has a place)."""
-        if state.get("format") != FORMAT:
-            raise ValueError(
-                f"not a Partial FC shard (format {state.get('format')!r}, expected {FORMAT!r})"
-            )
-        for key, mine in (
-            ("num_classes", self.num_classes),
-            ("dim", self.dim),
-            ("bias", self.has_bias),
-        ):
-            if state[key] != mine:
-                raise ValueError(
-                    f"checkpoint shard has {key}={state[key]!r} but this head has {mine!r}"
-                )
-        span, mine_span = (
-            (state["class_start"], state["class_stop"]),
+        saved = check_shard(
+            state,
+            {"num_classes": self.num_classes, "dim": self.dim, "bias": self.has_bias},
             (self.class_start, self.class_stop),
+            (self.comm.rank, self.comm.size),
+            set(self.slot_names) if strict else None,
         )
-        if tuple(span) != mine_span:
-            raise ValueError(
-                f"checkpoint shard holds classes [{span[0]}, {span[1]}) but rank {self.comm.rank} "
-                f"of {self.comm.size} holds [{mine_span[0]}, {mine_span[1]}): re-shard the saved "
-                "shards with placecell.models.partial_fc.reshard(shards, "
-                f"world_size={self.comm.size})"
-            )
-        saved, have = set(state["rows"]) - {"weight"}, set(self.slot_names)
-        if strict and saved != have:
-            raise ValueError(
-                f"checkpoint has optimiser rows {sorted(saved)} but this head has {sorted(have)}: "
-                "build the same row optimiser (e.g. RowAdam(head)) before loading, "
-                "or pass strict=False"
-            )
         self.rows.copy_(state["rows"]["weight"])
-        for name in saved & have:
+        for name in saved & set(self.slot_names):
             self.slot(name).copy_(state["rows"][name])
         self.steps = int(state["steps"])
         self._batch = None

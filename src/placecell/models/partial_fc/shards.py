@@ -35,6 +35,44 @@ def shard_range(num_classes: int, world_size: int, rank: int) -> tuple[int, int]
     return start, start + base + (rank < extra)
 
 
+def check_shard(
+    state: dict[str, Any],
+    head: dict[str, Any],
+    span: tuple[int, int],
+    where: tuple[int, int],
+    slots: set[str] | None,
+) -> set[str]:
+    """Refuse a shard that does not fit this head, saying why; returns its optimiser row names.
+
+    ``head`` holds the head's ``num_classes``, ``dim`` and ``bias``; ``span`` its class range,
+    ``where`` its (rank, world size); ``slots`` its optimiser rows (None: accept any).
+    """
+    if state.get("format") != FORMAT:
+        raise ValueError(
+            f"not a Partial FC shard (format {state.get('format')!r}, expected {FORMAT!r})"
+        )
+    for key, mine in head.items():
+        if state[key] != mine:
+            raise ValueError(
+                f"checkpoint shard has {key}={state[key]!r} but this head has {mine!r}"
+            )
+    saved_span = (state["class_start"], state["class_stop"])
+    if tuple(saved_span) != tuple(span):
+        raise ValueError(
+            f"checkpoint shard holds classes [{saved_span[0]}, {saved_span[1]}) but rank "
+            f"{where[0]} of {where[1]} holds [{span[0]}, {span[1]}): re-shard the saved "
+            f"shards with placecell.models.partial_fc.reshard(shards, world_size={where[1]})"
+        )
+    saved = set(state["rows"]) - {"weight"}
+    if slots is not None and saved != slots:
+        raise ValueError(
+            f"checkpoint has optimiser rows {sorted(saved)} but this head has {sorted(slots)}: "
+            "build the same row optimiser (e.g. RowAdam(head)) before loading, "
+            "or pass strict=False"
+        )
+    return saved
+
+
 def reshard(
     shards: Sequence[dict[str, Any]], world_size: int, ranks: Sequence[int] | None = None
 ) -> list[dict[str, Any]]:
