@@ -131,8 +131,8 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
         "0.032 k",
         "0.048 k",
         "end",
-        "end, all queries",
     ]
+    assert learn_table(result, "queries")[0] == columns
     paper = next(r for r in rows if r[0] == "pointnet2-classification-paper")
     c9, c18 = (
         curves(methods["pointnet2-classification-paper"], "9"),
@@ -141,10 +141,12 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     assert paper[5] == f"{np.mean(c9[48]):.3f} / {np.mean(c18[48]):.3f}"
     # the goal compares trained models: the untrained point is not a budget
     goals = goal_lines(result)
-    assert len(goals) == 4 and all(line.endswith("of 3 budgets") for line in goals)
+    assert len(goals) == 8 and all(line.endswith("of 3 budgets") for line in goals)
+    assert sum("over all queries" in line for line in goals) == 4
     assert any("best+noyaw against pointnet2-contrastive-sweeps+noyaw" in line for line in goals)
     md = (out / "learn.md").read_text()
     assert "scan-context" in md and "Command: `" in md and "Machine: " in md
+    assert md.count("| method | seeds |") == 2  # mean over maps, then over all queries
     assert (out / "learn_curves.png").stat().st_size > 10_000
 
 
@@ -162,6 +164,11 @@ def test_pooled_recall_weights_each_map_by_its_queries():
         }
 
     assert pooled_end(run(0, 1.0, 0.0), "9") == pytest.approx(0.9)  # the mean over maps: 0.5
+    weighted = {"runs": [run(0, 1.0, 0.0)]}
+    for point, samples in zip(weighted["runs"][0]["curve"], (0, 32)):
+        point.update({"samples": samples, "recall@1": {"9": 0.5 if samples else 0.0}})
+    assert curves(weighted, "9") == {0: [0.0], 32: [0.5]}
+    assert curves(weighted, "9", over="queries") == {0: [0.0], 32: [pytest.approx(0.9)]}
     assert pooled_end({"curve": []}, "9") is None
     method = {"encoder": "e", "objective": "classification"}
     result = {

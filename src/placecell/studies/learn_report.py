@@ -1,39 +1,51 @@
 """``placecell bench learn``'s table and curves, from the compare study's ``compare.json``.
 
 Samples seen is the unit: every run snapshots every ``snapshot_samples`` samples and each
-snapshot is scored on the validation queries (Recall@1 at 9 and 18 m, mean over maps). The
-table gives those numbers per recipe (mean over seeds) at each budget; ``learn_curves.png``
-draws them against samples seen and against training seconds, with Scan Context (training-free)
-as a line. The goal lines compare recipes at equal budgets.
+snapshot is scored on the validation queries (Recall@1 at 9 and 18 m). The tables give those
+numbers per recipe (mean over seeds) at each budget, twice: as the mean over maps, and over all
+validation queries at once (``over="queries"``: each map weighted by its queries, so a map of
+three queries cannot swing the comparison). ``learn_curves.png`` draws the mean over maps
+against samples seen and against training seconds, with Scan Context (training-free) as a line.
+The goal lines compare recipes at equal budgets on both measures.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from placecell.evaluation.schema import RECALL_1, pooled
 from placecell.runs import atomic_write_text
 from placecell.studies import provenance
-from placecell.studies.compare_collect import SCAN_CONTEXT
+from placecell.studies.compare_collect import POOLED, SCAN_CONTEXT
 from placecell.studies.recipes import contrastive_twin
 
 RADII = ("9", "18")
+Over = Literal["maps", "queries"]
+MEASURES: dict[str, str] = {"maps": "mean over maps", "queries": "over all queries"}
 
 
-def curves(method: dict[str, Any], radius: str, every: int | None = None) -> dict[int, list[float]]:
+def curves(
+    method: dict[str, Any], radius: str, every: int | None = None, over: Over = "maps"
+) -> dict[int, list[float]]:
     """Samples seen → that snapshot's Recall@1 at ``radius`` for every seed that reached it.
 
     With ``every``, snapshots are keyed by the budget they stand for: the nearest multiple of
     ``every`` within 5 % of it (a snapshot every 2,000 samples lands on 1,984 with batches of
-    32). The end of a run's schedule, its last point, keeps its own count."""
+    32). The end of a run's schedule, its last point, keeps its own count. ``over="queries"``
+    weighs each map's Recall by its queries (:func:`~placecell.evaluation.schema.pooled`)."""
     out: dict[int, list[float]] = {}
     for run in method["runs"]:
         points = run.get("curve") or []
+        counts = run.get("n_queries") or {}
         for i, point in enumerate(points):
-            value = point[RECALL_1].get(radius)
+            value = (
+                point[RECALL_1].get(radius)
+                if over == "maps"
+                else pooled(point.get("maps", {}), counts, radius)
+            )
             if value is not None and point.get("samples") is not None:
                 step = every if i < len(points) - 1 else None
                 out.setdefault(_budget(int(point["samples"]), step), []).append(float(value))
@@ -71,14 +83,15 @@ def _pooled(method: dict[str, Any], radius: str) -> dict[int, float]:
     return out
 
 
-def scan_context(result: dict[str, Any]) -> dict[str, float]:
+def scan_context(result: dict[str, Any], over: Over = "maps") -> dict[str, float]:
     for m in result["methods"]:
         if m["method"] == SCAN_CONTEXT and m["status"] == "done":
-            return {r: m[RECALL_1]["mean"][r]["mean"] for r in RADII if r in m[RECALL_1]["mean"]}
+            recall = m[RECALL_1]["mean"] if over == "maps" else m[POOLED]["all"]
+            return {r: recall[r]["mean"] for r in RADII if r in recall}
     return {}
 
 
-def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+def learn_table(result: dict[str, Any], over: Over = "maps") -> tuple[list[str], list[list[str]]]:
     """One row per method: Recall@1 at 9 / 18 m at every ``--every`` budget (mean over seeds),
     and at the end of its schedule (whose sample count depends on its training set)."""
     trained = [m for m in result["methods"] if m["method"] != SCAN_CONTEXT]
@@ -86,31 +99,24 @@ def learn_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     budgets = sorted({s for m in trained for s in curves(m, RADII[0], every) if s % every == 0})
     rows = []
     for m in trained:
-        c9, c18 = curves(m, "9", every), curves(m, "18", every)
+        c9, c18 = curves(m, "9", every, over), curves(m, "18", every, over)
         cells = [
             f"{np.mean(c9[b]):.3f} / {np.mean(c18[b]):.3f}" if b in c9 and b in c18 else "–"
             for b in budgets
         ]
-        c9, c18 = curves(m, "9"), curves(m, "18")  # the end: its own sample count
+        c9, c18 = curves(m, "9", over=over), curves(m, "18", over=over)  # the end: its own count
         end = max(c9, default=None)
         last = (
             f"{np.mean(c9[end]):.3f} / {np.mean(c18[end]):.3f} ({end / 1000:.1f} k)"
             if end is not None and end in c18
             else "–"
         )
-        p9, p18 = _pooled(m, "9"), _pooled(m, "18")
-        pooled = (
-            f"{np.mean(list(p9.values())):.3f} / {np.mean(list(p18.values())):.3f}"
-            if p9 and p18
-            else "–"
-        )
-        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells, last, pooled])
-    sc = scan_context(result)
+        rows.append([m["method"], str(len(m["seeds"]) or len(m["runs"])), *cells, last])
+    sc = scan_context(result, over)
     if sc:
         line = f"{sc.get('9', float('nan')):.3f} / {sc.get('18', float('nan')):.3f}"
-        rows.append([SCAN_CONTEXT, "–", *([line] * (len(budgets) + 1)), "–"])
-    columns = ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets], "end"]
-    return [*columns, "end, all queries"], rows
+        rows.append([SCAN_CONTEXT, "–", *([line] * (len(budgets) + 1))])
+    return ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets], "end"], rows
 
 
 def paper_lines(result: dict[str, Any]) -> list[str]:
@@ -151,23 +157,26 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
         twin = by.get(twin_name)
         if twin is None:
             continue
-        for r in RADII:
-            mine, theirs = curves(m, r, every), curves(twin, r, every)
+        for over, r in ((o, r) for o in MEASURES for r in RADII):
+            mine, theirs = curves(m, r, every, over), curves(twin, r, every, over)
             common = [b for b in mine if b in theirs and b > 0]  # 0: both untrained
             if not common:
                 continue
             wins = sum(np.mean(mine[b]) >= np.mean(theirs[b]) for b in common)
             lines.append(
-                f"{name} against {twin_name} at {r} m: at least as good at {wins} of "
-                f"{len(common)} budgets"
+                f"{name} against {twin_name} at {r} m, {MEASURES[over]}: at least as good at "
+                f"{wins} of {len(common)} budgets"
             )
     return lines
 
 
-def render_markdown(result: dict[str, Any]) -> str:
-    columns, rows = learn_table(result)
+def _markdown_table(result: dict[str, Any], over: Over) -> list[str]:
+    columns, rows = learn_table(result, over)
     table = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    table += ["| " + " | ".join(row) + " |" for row in rows]
+    return table + ["| " + " | ".join(row) + " |" for row in rows]
+
+
+def render_markdown(result: dict[str, Any]) -> str:
     return "\n".join(
         [
             "# Learning study: Recall@1 against samples seen",
@@ -178,11 +187,15 @@ def render_markdown(result: dict[str, Any]) -> str:
             "",
             "Validation queries, Recall@1 at 9 m / 18 m, mean over maps (and over seeds), at each "
             "snapshot. One cosine schedule per run spans the largest budget, so the smaller "
-            "budgets are snapshots on the way, not runs scheduled for them. The last column is "
-            "the end of each run over all validation queries at once (each map weighted by its "
-            "queries), the mean over seeds.",
+            "budgets are snapshots on the way, not runs scheduled for them; the last column is "
+            "the end of each run's schedule.",
             "",
-            *table,
+            *_markdown_table(result, "maps"),
+            "",
+            "The same snapshots over all validation queries at once (each map weighted by its "
+            "queries; the mean over seeds):",
+            "",
+            *_markdown_table(result, "queries"),
             "",
             *[f"- {line}" for line in goal_lines(result) + paper_lines(result)],
             "",
