@@ -17,7 +17,7 @@ from placecell.config.presets import preset_dir
 from placecell.errors import ConfigError
 from placecell.studies.compare import plan
 from placecell.studies.compare_measure import SNAPSHOT_EVALS
-from placecell.studies.learn_report import curves, goal_lines, learn_table
+from placecell.studies.learn_report import curves, goal_lines, learn_table, map_table
 from placecell.studies.recipes import RECIPES, contrastive_twin, parse_recipes, recipe_overrides
 from placecell.studies.runner import run_folders
 
@@ -147,6 +147,8 @@ def test_learn_study_on_the_tiny_world(sweep_world: Path, tmp_path: Path):
     md = (out / "learn.md").read_text()
     assert "scan-context" in md and "Command: `" in md and "Machine: " in md
     assert md.count("| method | seeds |") == 2  # mean over maps, then over all queries
+    maps = {row[1] for row in map_table(result)[1]}
+    assert maps and "mean" not in maps and "| method | map | queries |" in md
     assert (out / "learn_curves.png").stat().st_size > 10_000
 
 
@@ -183,6 +185,13 @@ def test_pooled_recall_weights_each_map_by_its_queries():
     }
     assert paper_lines(result) == [
         "e-classification-head ahead of the paper recipe over all queries: 1 of 2 seeds at 9 m"
+    ]
+    # each map at the end, the mean over seeds, with its queries; 18 m was not scored here
+    assert map_table(result)[1] == [
+        ["e-classification-paper", "big", "9", "0.500 / –"],
+        ["e-classification-paper", "tiny", "1", "1.000 / –"],
+        ["e-classification-head", "big", "9", "0.500 / –"],
+        ["e-classification-head", "tiny", "1", "0.000 / –"],
     ]
 
 

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from placecell.evaluation.schema import RECALL_1, pooled
+from placecell.evaluation.schema import MEAN, RECALL_1, pooled
 from placecell.runs import atomic_write_text
 from placecell.studies import provenance
 from placecell.studies.compare_collect import POOLED, SCAN_CONTEXT
@@ -119,6 +119,24 @@ def learn_table(result: dict[str, Any], over: Over = "maps") -> tuple[list[str],
     return ["method", "seeds", *[f"{b / 1000:g} k" for b in budgets], "end"], rows
 
 
+def map_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """One row per method and map: Recall@1 at 9 / 18 m at the end of each run's schedule (mean
+    over seeds) and the map's validation queries, so that a mean over maps can be read back to
+    the maps that move it."""
+    trained = [m for m in result["methods"] if m["method"] != SCAN_CONTEXT]
+    rows = []
+    for m in trained:
+        ends = [r["curve"][-1] for r in m["runs"] if r.get("curve")]
+        counts = next((r["n_queries"] for r in m["runs"] if r.get("n_queries")), {})
+        for name in sorted({k for e in ends for k in e.get("maps", {}) if k != MEAN}):
+            values = [[e["maps"].get(name, {}).get(r) for e in ends] for r in RADII]
+            cell = " / ".join(
+                f"{np.mean(vs):.3f}" if None not in vs else "–" for vs in values
+            )  # a map missing from one seed's end is not averaged over the others
+            rows.append([m["method"], name, str(counts.get(name, "–")), cell])
+    return ["method", "map", "queries", "end, 9 m / 18 m"], rows
+
+
 def paper_lines(result: dict[str, Any]) -> list[str]:
     """Each classification recipe against the paper's on the same seeds, over all queries."""
     by = {m["method"]: m for m in result["methods"] if m["method"] != SCAN_CONTEXT}
@@ -170,8 +188,7 @@ def goal_lines(result: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _markdown_table(result: dict[str, Any], over: Over) -> list[str]:
-    columns, rows = learn_table(result, over)
+def _markdown_table(columns: list[str], rows: list[list[str]]) -> list[str]:
     table = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     return table + ["| " + " | ".join(row) + " |" for row in rows]
 
@@ -190,12 +207,16 @@ def render_markdown(result: dict[str, Any]) -> str:
             "budgets are snapshots on the way, not runs scheduled for them; the last column is "
             "the end of each run's schedule.",
             "",
-            *_markdown_table(result, "maps"),
+            *_markdown_table(*learn_table(result, "maps")),
             "",
             "The same snapshots over all validation queries at once (each map weighted by its "
             "queries; the mean over seeds):",
             "",
-            *_markdown_table(result, "queries"),
+            *_markdown_table(*learn_table(result, "queries")),
+            "",
+            "Each map at the end of each run's schedule (the mean over seeds):",
+            "",
+            *_markdown_table(*map_table(result)),
             "",
             *[f"- {line}" for line in goal_lines(result) + paper_lines(result)],
             "",
