@@ -129,7 +129,7 @@ def map_table(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         ends = [r["curve"][-1] for r in m["runs"] if r.get("curve")]
         counts = next((r["n_queries"] for r in m["runs"] if r.get("n_queries")), {})
         for name in sorted({k for e in ends for k in e.get("maps", {}) if k != MEAN}):
-            values = [[e["maps"].get(name, {}).get(r) for e in ends] for r in RADII]
+            values = [[e.get("maps", {}).get(name, {}).get(r) for e in ends] for r in RADII]
             cell = " / ".join(
                 f"{np.mean(vs):.3f}" if None not in vs else "–" for vs in values
             )  # a map missing from one seed's end is not averaged over the others
