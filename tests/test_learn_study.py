@@ -66,6 +66,15 @@ def test_recipes_compose_with_plus_and_named_ones_are_their_changes():
     combo = load_config("lite", recipe_overrides("head+levels+noyaw"))
     assert combo.train.head_optimizer == "sgd" and len(combo.loss.levels) == 2
     assert not combo.augment.yaw and combo.data.train_sweeps == 0
+    # coarse replaces the levels' weights (written after them), mask4 widens the 1 m mask only
+    wide = load_config("lite", recipe_overrides("defaults+coarse+mask4"))
+    assert [(lv.cell_size, lv.weight) for lv in wide.loss.levels] == [(4.0, 1.0), (16.0, 1.0)]
+    assert wide.loss.neighbour_radius == 4
+    assert all(lv.neighbour_radius == 1 for lv in wide.loss.levels)
+    assert wide.model.neck == "batchnorm" and wide.train.head_lr == 3.0
+    assert load_config("lite", ["loss.neighbour_radius=4", *recipe_overrides("paper")]).loss == (
+        load_config("paper-exact").loss
+    )
     assert parse_recipes(" paper, head+noyaw ,paper") == ["paper", "head+noyaw"]
     for bad in ("head+magic", " , "):
         with pytest.raises(ConfigError, match="--recipes"):

@@ -38,9 +38,9 @@ def learn(
     recipes: str = typer.Option(
         "paper,sweeps,levels,soft,head,best",
         "--recipes",
-        help="Recipes, comma-separated: paper, sweeps, levels, soft, head, head3, noyaw, neck, "
-        "head-levels, best, head-noyaw, defaults (the presets' own), or changes joined by '+' "
-        "(head+levels+noyaw).",
+        help="Recipes, comma-separated: paper, sweeps, levels, coarse, mask4, soft, head, head3, "
+        "noyaw, neck, head-levels, best, head-noyaw, defaults (the presets' own), or changes "
+        "joined by '+' (head+levels+noyaw).",
     ),
     encoders: str = typer.Option(
         "pointnet2,range_image", "--encoders", help="Encoders, comma-separated."

@@ -8,6 +8,10 @@ A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each u
   the preset's defaults (``PAPER``), so the study means the same when the defaults move;
 * ``sweeps`` — also the 20 Hz sweeps before each training keyframe (``data.train_sweeps``);
 * ``levels`` — 4 m and 16 m cells beside the 1 m ones (``loss.levels``);
+* ``coarse`` — the same levels at weight 1 each, as much as the 1 m cells (after ``levels``
+  it replaces them);
+* ``mask4`` — the 1 m cells' mask widened to 4 cells (``loss.neighbour_radius=4``), so that
+  scans 2–4 m apart are no longer pushed apart;
 * ``soft`` — soft neighbour targets, σ = 1 m (``loss.targets=soft``);
 * ``head`` — the decoders on their own SGD with momentum at lr 1.0 and weight decay 5e-4, as
   arcface_torch trains its classifier (``train.head_optimizer=sgd``);
@@ -39,6 +43,7 @@ PAPER = [
     "data.train_sweeps=0",
     "loss.levels=[]",
     "loss.targets=mask",
+    "loss.neighbour_radius=1",
     "train.head_optimizer=same",
     "train.head_lr=null",
     "train.head_weight_decay=null",
@@ -55,6 +60,8 @@ def _head_sgd(lr: float) -> list[str]:
 CHANGES: dict[str, list[str]] = {
     "sweeps": ["data.train_sweeps=4"],
     "levels": ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"],
+    "coarse": ["loss.levels=[{cell_size: 4, weight: 1.0}, {cell_size: 16, weight: 1.0}]"],
+    "mask4": ["loss.neighbour_radius=4"],
     "soft": ["loss.targets=soft", "loss.sigma=1.0"],
     "head": _head_sgd(1.0),
     "head3": _head_sgd(3.0),
