@@ -57,10 +57,15 @@ def _head_sgd(lr: float) -> list[str]:
     return ["train.head_optimizer=sgd", f"train.head_lr={lr}", "train.head_weight_decay=0.0005"]
 
 
+def _levels(w4: float, w16: float) -> list[str]:
+    """The 4 m and 16 m cells at weights ``w4`` and ``w16`` (``levels``, ``coarse``)."""
+    return [f"loss.levels=[{{cell_size: 4, weight: {w4}}}, {{cell_size: 16, weight: {w16}}}]"]
+
+
 CHANGES: dict[str, list[str]] = {
     "sweeps": ["data.train_sweeps=4"],
-    "levels": ["loss.levels=[{cell_size: 4, weight: 0.5}, {cell_size: 16, weight: 0.25}]"],
-    "coarse": ["loss.levels=[{cell_size: 4, weight: 1.0}, {cell_size: 16, weight: 1.0}]"],
+    "levels": _levels(0.5, 0.25),
+    "coarse": _levels(1.0, 1.0),
     "mask4": ["loss.neighbour_radius=4"],
     "soft": ["loss.targets=soft", "loss.sigma=1.0"],
     "head": _head_sgd(1.0),
