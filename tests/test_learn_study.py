@@ -4,6 +4,7 @@ samples, snapshots are scored at fixed sample counts, and the table is those sco
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -211,3 +212,15 @@ def test_snapshots_are_keyed_by_the_budget_they_stand_for():
     method = {"runs": [{"curve": points}]}
     assert list(curves(method, "9", every=2000)) == [2000, 3990, 4000]  # the last one: the end
     assert list(curves(method, "9")) == [1984, 3968, 3990]
+
+
+def test_the_recipes_help_names_every_recipe():
+    """The CLI keeps its imports light, so --recipes' help lists the names by hand; this keeps
+    the list in step with the recipes the study knows."""
+    import inspect
+
+    from placecell.cli.bench_learn import learn
+
+    text = inspect.signature(learn).parameters["recipes"].default.help
+    missing = [r for r in RECIPES if not re.search(rf"(?<![\w-]){re.escape(r)}(?![\w-])", text)]
+    assert not missing, f"--recipes help does not name {missing}"
