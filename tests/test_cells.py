@@ -86,7 +86,7 @@ def test_coarser_levels_keep_their_multiple_of_h(tiny_world: Path) -> None:
     cfgs = cell_configs("lite", tiny_world, points, ["train.epochs=1"])
     sizes = {p.cell_size: [lv.cell_size for lv in c.loss.levels] for p, c in zip(points, cfgs)}
     assert sizes == {0.5: [2.0, 8.0], 1.0: [4.0, 16.0], 5.0: [20.0, 80.0]}
-    assert all([lv.weight for lv in c.loss.levels] == [0.5, 0.25] for c in cfgs)
+    assert all([lv.weight for lv in c.loss.levels] == [1.0, 1.0] for c in cfgs)
     assert [c.data.cell_size for c in cfgs] == [0.5, 1.0, 5.0]
     # the user's own levels are scaled the same way; none stay none
     mine = cell_configs("lite", tiny_world, points, ["loss.levels=[{cell_size: 2, weight: 1}]"])

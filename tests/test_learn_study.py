@@ -67,8 +67,17 @@ def test_recipes_compose_with_plus_and_named_ones_are_their_changes():
     combo = load_config("lite", recipe_overrides("head+levels+noyaw"))
     assert combo.train.head_optimizer == "sgd" and len(combo.loss.levels) == 2
     assert not combo.augment.yaw and combo.data.train_sweeps == 0
-    # coarse replaces the levels' weights (written after them), mask4 widens the 1 m mask only
-    wide = load_config("lite", recipe_overrides("defaults+coarse+mask4"))
+    # the later of levels and coarse sets the weights; mask4 widens the 1 m mask only
+    weights = {
+        r: [lv.weight for lv in load_config("lite", recipe_overrides(r)).loss.levels]
+        for r in ("levels+coarse", "coarse+levels", "light")
+    }
+    assert weights == {
+        "levels+coarse": [1.0, 1.0],
+        "coarse+levels": [0.5, 0.25],
+        "light": [0.5, 0.25],
+    }
+    wide = load_config("lite", recipe_overrides("defaults+mask4"))
     assert [(lv.cell_size, lv.weight) for lv in wide.loss.levels] == [(4.0, 1.0), (16.0, 1.0)]
     assert wide.loss.neighbour_radius == 4
     assert all(lv.neighbour_radius == 1 for lv in wide.loss.levels)

@@ -21,12 +21,12 @@ augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
 loss:
-  # 4 m and 16 m cells beside the 1 m ones, as lite.yaml: without the neck they did not help at
-  # this budget; with it they are ahead on every one of 3 seeds at 9 and 18 m over all validation
-  # queries (learning study, "Coarse cells with the neck")
+  # 4 m and 16 m cells beside the 1 m ones at weight 1 each, as lite.yaml: with the neck, coarse
+  # cells are ahead of none on every one of 3 seeds at 9 and 18 m over all validation queries
+  # (learning study, "Coarse cells with the neck")
   levels:
-    - {cell_size: 4, weight: 0.5}
-    - {cell_size: 16, weight: 0.25}
+    - {cell_size: 4, weight: 1.0}
+    - {cell_size: 16, weight: 1.0}
 train:
   epochs: 10
   batch_size: 32

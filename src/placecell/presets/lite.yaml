@@ -22,12 +22,13 @@ augment:
   # (learning study, `head-noyaw`); contrastive training gained more still
   yaw: false
 loss:
-  # 4 m and 16 m cells beside the 1 m ones, each with its own decoder on the one embedding: a
-  # coarse cell holds scans of several dates, so the encoder is pulled towards what they share
-  # (learning study, `head+levels+noyaw`: ahead of `head-noyaw` on 3 of 3 seeds)
+  # 4 m and 16 m cells beside the 1 m ones, each with its own decoder on the one embedding and
+  # as much weight as the 1 m cells: a coarse cell holds scans of several dates, so the encoder
+  # is pulled towards what they share (learning study, `coarse`: ahead of contrastive at 21 of
+  # 22 budget-radius pairs to 300 k samples on the bench world)
   levels:
-    - {cell_size: 4, weight: 0.5}
-    - {cell_size: 16, weight: 0.25}
+    - {cell_size: 4, weight: 1.0}
+    - {cell_size: 16, weight: 1.0}
 train:
   epochs: 30
   batch_size: 32

@@ -23,9 +23,9 @@ augment:
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
 loss:
   neighbour_radius: 1
-  levels:  # 4 m and 16 m cells beside the 1 m ones, as lite.yaml (learning study)
-    - {cell_size: 4, weight: 0.5}
-    - {cell_size: 16, weight: 0.25}
+  levels:  # 4 m and 16 m cells beside the 1 m ones at weight 1 each, as lite.yaml (learning study)
+    - {cell_size: 4, weight: 1.0}
+    - {cell_size: 16, weight: 1.0}
 train:
   epochs: 500
   batch_size: 64

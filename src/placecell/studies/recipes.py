@@ -22,9 +22,10 @@ A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each u
 
 Some combinations have names of their own (``NAMED``), which earlier studies' run folders carry:
 ``head-levels`` (the two that need no sweeps, for KITTI, Oxford or a folder of scans), ``best``
-(sweeps, levels, soft and head), ``head-noyaw``, and ``defaults`` (``head3``, ``levels``,
+(sweeps, levels, soft and head), ``head-noyaw``, ``defaults`` (``head3``, ``coarse``,
 ``noyaw`` and ``neck``: what the ``lite``, ``paper`` and ``demo`` presets train with;
-a test checks it).
+a test checks it), and ``light`` (``defaults`` with ``levels`` instead of ``coarse``: what
+the presets trained with before, which earlier studies ran as ``defaults``).
 
 Contrastive training has no class head, so the head changes mean nothing to it: each recipe's
 contrastive twin (:func:`contrastive_twin`) keeps only the changes to the data and augmentation
@@ -78,7 +79,8 @@ NAMED: dict[str, tuple[str, ...]] = {
     "head-levels": ("head", "levels"),
     "best": ("sweeps", "levels", "soft", "head"),
     "head-noyaw": ("head", "noyaw"),
-    "defaults": ("head3", "levels", "noyaw", "neck"),
+    "defaults": ("head3", "coarse", "noyaw", "neck"),
+    "light": ("head3", "levels", "noyaw", "neck"),
 }
 RECIPES = ["paper", *CHANGES, *[n for n in NAMED if n != "paper"]]  # the names --recipes lists
 VIEW_KEYS = ("data.", "augment.")  # what contrastive training sees changes with these keys
