@@ -54,10 +54,13 @@ def test_plan_gives_contrastive_the_twin_with_the_same_views():
     assert contrastive_twin("defaults") == "noyaw"
 
 
-@pytest.mark.parametrize("preset", ["lite", "paper", "demo"])
-def test_the_defaults_recipe_is_what_the_presets_train_with(preset: str):
-    """The study's ``defaults`` means the shipped presets, so its rows measure what users get."""
-    assert load_config(preset, recipe_overrides("defaults")) == load_config(preset)
+@pytest.mark.parametrize(
+    ("preset", "recipe"), [("lite", "defaults"), ("paper", "defaults"), ("demo", "light")]
+)
+def test_the_defaults_recipe_is_what_the_presets_train_with(preset: str, recipe: str):
+    """The study's ``defaults`` (``light`` for the demo's short budget) means the shipped presets,
+    so its rows measure what users get."""
+    assert load_config(preset, recipe_overrides(recipe)) == load_config(preset)
 
 
 def test_recipes_compose_with_plus_and_named_ones_are_their_changes():

@@ -39,8 +39,8 @@ def learn(
         "paper,sweeps,levels,soft,head,best",
         "--recipes",
         help="Recipes, comma-separated: paper, sweeps, levels, coarse, mask4, soft, head, head3, "
-        "noyaw, neck, head-levels, best, head-noyaw, defaults (the presets' own), light (the "
-        "presets' own before coarse), or changes joined by '+' (head+levels+noyaw).",
+        "noyaw, neck, head-levels, best, head-noyaw, defaults (lite's and paper's), light (the "
+        "demo's), or changes joined by '+' (head+levels+noyaw).",
     ),
     encoders: str = typer.Option(
         "pointnet2,range_image", "--encoders", help="Encoders, comma-separated."

@@ -21,12 +21,13 @@ augment:
   decimation: 20
   yaw: false  # no random yaw rotation, as lite.yaml (learning study, `head-noyaw`)
 loss:
-  # 4 m and 16 m cells beside the 1 m ones at weight 1 each, as lite.yaml: with the neck, coarse
-  # cells are ahead of none on every one of 3 seeds at 9 and 18 m over all validation queries
-  # (learning study, "Coarse cells with the neck")
+  # 4 m and 16 m cells beside the 1 m ones, at the lighter weights 0.5 and 0.25: lite.yaml's
+  # weight 1 each wins at 60 k samples and more, but at this budget it is behind over the maps on
+  # the mean of 3 seeds and ahead over all validation queries at 18 m on one seed of 3 (learning
+  # study, "The coarse cells at the demo's budget")
   levels:
-    - {cell_size: 4, weight: 1.0}
-    - {cell_size: 16, weight: 1.0}
+    - {cell_size: 4, weight: 0.5}
+    - {cell_size: 16, weight: 0.25}
 train:
   epochs: 10
   batch_size: 32

@@ -23,9 +23,9 @@ A recipe is ``paper`` or changes joined by ``+`` (``head+levels+noyaw``), each u
 Some combinations have names of their own (``NAMED``), which earlier studies' run folders carry:
 ``head-levels`` (the two that need no sweeps, for KITTI, Oxford or a folder of scans), ``best``
 (sweeps, levels, soft and head), ``head-noyaw``, ``defaults`` (``head3``, ``coarse``,
-``noyaw`` and ``neck``: what the ``lite``, ``paper`` and ``demo`` presets train with;
-a test checks it), and ``light`` (``defaults`` with ``levels`` instead of ``coarse``: what
-the presets trained with before, which earlier studies ran as ``defaults``).
+``noyaw`` and ``neck``: what the ``lite`` and ``paper`` presets train with; a test checks
+it), and ``light`` (``defaults`` with ``levels`` instead of ``coarse``: what the ``demo``
+preset trains with at its short budget, and what earlier studies ran as ``defaults``).
 
 Contrastive training has no class head, so the head changes mean nothing to it: each recipe's
 contrastive twin (:func:`contrastive_twin`) keeps only the changes to the data and augmentation
