@@ -24,8 +24,9 @@ augment:
 loss:
   # 4 m and 16 m cells beside the 1 m ones, each with its own decoder on the one embedding and
   # as much weight as the 1 m cells: a coarse cell holds scans of several dates, so the encoder
-  # is pulled towards what they share (learning study, `coarse`: ahead of contrastive at 21 of
-  # 22 budget-radius pairs to 300 k samples on the bench world)
+  # is pulled towards what they share (learning study, `coarse`: ahead of contrastive at every
+  # budget to 60 k samples at 9 and 18 m on the small world, 3 seeds, and at 21 of 22
+  # budget-radius pairs to 300 k samples on the bench world, one seed)
   levels:
     - {cell_size: 4, weight: 1.0}
     - {cell_size: 16, weight: 1.0}
